@@ -1,0 +1,88 @@
+"""The experiment configuration: one gin-configurable dataclass, and how scripts load it."""
+import dataclasses
+import os
+from typing import Optional, Tuple
+
+import gin
+
+from internal import models  # noqa: F401  (registers the model configurables before parsing)
+
+
+class ConfigError(ValueError):
+  """A configuration problem, with a one-line message that names the file or binding."""
+
+
+@gin.configurable
+@dataclasses.dataclass
+class Config:
+  """Every experiment setting outside the model's own (those live on MipNerfModel / MLP)."""
+  # Data.
+  dataset_loader: str = 'blender'  # Which loader reads `data_dir`.
+  data_dir: Optional[str] = None  # Scene folder.
+  factor: int = 1  # Integer image downsampling factor.
+  white_background: bool = True  # Composite RGBA images (and renders) over white.
+  num_train_views: Optional[int] = None  # Few-shot: use the first n ids of the split (None: all).
+  train_ids: Optional[Tuple[int, ...]] = None  # Override the split file's training ids.
+  num_test_views: Optional[int] = None  # Override the split file's number of test views.
+  batching: str = 'single_image'  # 'single_image' (each batch from one image) or 'all_images'.
+  batch_size: int = 4096  # Rays per train step (global, across devices).
+  render_chunk_size: int = 4096  # Rays per forward pass when rendering full images.
+  # Optimization.
+  max_steps: int = 44000  # Train steps; steps count from 1.
+  lr_init: float = 2e-3  # Learning rate at step 0 (before warm-up scaling).
+  lr_final: float = 2e-5  # Learning rate at max_steps.
+  lr_delay_steps: int = 512  # Warm-up length.
+  lr_delay_mult: float = 0.01  # Warm-up multiplier at step 0.
+  adam_beta1: float = 0.9
+  adam_beta2: float = 0.999
+  adam_eps: float = 1e-8
+  grad_max_val: float = 0.1  # Clip every gradient entry to [-v, v] first (0 disables).
+  grad_max_norm: float = 0.1  # Then clip the global gradient norm (0 disables).
+  skip_nonfinite_updates: bool = True  # Drop (and count) updates whose raw gradient has NaN/inf;
+  #   False reproduces the release, where one NaN poisons the parameters.
+  coarse_loss_mult: float = 0.1  # Weight of the coarse level's colour loss.
+  # FreeNeRF frequency regularization.
+  freq_reg: bool = True  # False: all-ones masks (plain mip-NeRF).
+  freq_reg_mode: str = 'paper'  # 'paper', 'release_jax' or 'fixed' (see freq_reg.py).
+  freq_reg_end_ratio: Optional[float] = 0.9  # T_reg as a fraction of max_steps...
+  freq_reg_end_steps: Optional[int] = None  # ... or in steps (set the ratio to None).
+  freq_reg_fixed_ratio: Optional[float] = None  # Visible fraction for mode 'fixed'.
+  # FreeNeRF occlusion regularization (on the last level's outputs).
+  occ_reg_mult: float = 0.01  # Weight of L_occ (0 disables).
+  occ_reg_range: int = 10  # M: samples nearest the camera that are penalized.
+  occ_wb_prior: bool = False  # DTU's black/white background prior.
+  occ_wb_range: int = 15  # Samples the background prior looks at.
+  # Bookkeeping.
+  seed: int = 0  # Seeds parameters, batches and per-step keys.
+  checkpoint_dir: Optional[str] = None  # Where checkpoints, logs and the resolved config go.
+  checkpoint_every: int = 1000  # Steps between checkpoints.
+  print_every: int = 100  # Steps between fetching stats from the device (and logging them).
+  visualize_every: int = 5000  # Steps between test renders in TensorBoard (0 disables).
+  max_checkpoints: int = 3  # Checkpoints kept.
+  debug_disable_jit: bool = False  # Run the train step eagerly (debugging).
+
+
+def _first_line(error):
+  lines = [line.strip() for line in str(error).splitlines() if line.strip()]
+  return ' / '.join(lines[:3]) if lines else type(error).__name__
+
+
+def load_config(gin_configs=(), gin_bindings=()):
+  """Parses gin files and bindings and returns the Config.
+
+  Raises:
+    ConfigError: a missing gin file, or an unknown configurable or parameter (never skipped).
+  """
+  for path in gin_configs:
+    if not os.path.isfile(path):
+      raise ConfigError(f'Gin config file not found: {path}. Pass an existing file to --gin_configs.')
+  gin.clear_config()
+  try:
+    gin.parse_config_files_and_bindings(list(gin_configs), list(gin_bindings),
+                                        skip_unknown=False)
+  except (ValueError, KeyError, SyntaxError, ImportError, TypeError) as e:
+    raise ConfigError(f'Bad gin configuration: {_first_line(e)}') from None
+  try:
+    return Config()
+  except (ValueError, TypeError) as e:
+    raise ConfigError(f'Bad gin configuration: {_first_line(e)}') from None

@@ -1,0 +1,90 @@
+"""FreeNeRF's frequency regularization: which parts of an encoding are visible at a training step.
+
+A schedule is defined over frequency BANDS and then mapped onto an encoding's layout through the
+encoding's `band_ids` (see encoding.py). Modes:
+  - 'paper': band k of L is visible by clip(L * t / T - k, 0, 1) (whole bands in order, the front
+    band fractional); the raw input is always visible.
+  - 'release_jax': the released JAX code's stepping, reproduced exactly: the encoding vector
+    (whatever its layout) is revealed in blocks of 3 dims, front pointer p = (D / 3) * t / T + 1
+    capped at D / 3, the first floor(p) blocks visible, the next block at p - floor(p). Over
+    mip-NeRF's [x, sines, cosines] layout this reveals every sine before any cosine.
+  - 'fixed': the lowest `fixed_ratio` of the encoding's dims (enc[int(D * ratio):] = 0) for the whole
+    of training (the ablation of Fig. 2 / A.1); the off dims are exactly 0, as in the release.
+While regularizing (t < T) the 'paper' and 'release_jax' masks are clipped to [1e-8, 1 - 1e-8]
+(the upper clip rounds to 1.0 in float32, as in the release); from t >= T on they are all ones.
+Everything is jnp on a traced `step`, so the mask changes every step without recompiling.
+"""
+import numpy as np
+import jax.numpy as jnp
+
+MODES = ('paper', 'release_jax', 'fixed')
+CLIP_LOW = 1e-8
+CLIP_HIGH = 1 - 1e-8
+
+
+def regularization_end(total_steps, end_steps=None, end_ratio=None):
+  """The step T at which the mask is fully open, from a step count or a ratio of training."""
+  if (end_steps is None) == (end_ratio is None):
+    raise ValueError('Give exactly one of freq_reg_end_steps and freq_reg_end_ratio.')
+  if end_steps is not None:
+    if end_steps < 0:
+      raise ValueError(f'freq_reg_end_steps must be >= 0, got {end_steps}.')
+    return int(end_steps)
+  if not 0 <= end_ratio <= 1:
+    raise ValueError(f'freq_reg_end_ratio must be in [0, 1], got {end_ratio}.')
+  return int(round(total_steps * end_ratio))
+
+
+def band_visibility(step, end_step, num_bands):
+  """'paper' visibility of each band at `step`, before clipping; [num_bands] in [0, 1]."""
+  if end_step <= 0:
+    return jnp.ones(num_bands, jnp.float32)
+  progress = jnp.asarray(step, jnp.float32) / end_step
+  front = num_bands * progress
+  return jnp.clip(front - jnp.arange(num_bands, dtype=jnp.float32), 0.0, 1.0)
+
+
+def _release_jax_mask(step, end_step, size):
+  """The released code's 3-dim block stepping over a `size`-dim vector; [size]."""
+  num_blocks = size / 3
+  progress = jnp.asarray(step, jnp.float32) / max(end_step, 1)
+  pointer = jnp.minimum(num_blocks * progress + 1, num_blocks)
+  whole = jnp.floor(pointer)
+  block = jnp.arange(size, dtype=jnp.float32) // 3
+  return jnp.where(block < whole, 1.0, jnp.where(block == whole, pointer - whole, 0.0))
+
+
+def _clip_while_active(mask, step, end_step):
+  """Clips to [1e-8, 1 - 1e-8] before `end_step`, all ones from then on."""
+  active = jnp.asarray(step) < end_step
+  clipped = jnp.clip(mask, CLIP_LOW, CLIP_HIGH).astype(jnp.float32)
+  return jnp.where(active, clipped, jnp.ones_like(clipped))
+
+
+def encoding_mask(step, end_step, band_ids, mode='paper', fixed_ratio=None):
+  """Visibility mask of an encoding at a training step.
+
+  Args:
+    step: scalar (int or traced array), the training step (steps count from 1).
+    end_step: python int T, the step from which the mask is all ones ('paper', 'release_jax').
+    band_ids: [D] int numpy array, band of every encoding dim, -1 for the raw input.
+    mode: one of MODES.
+    fixed_ratio: for 'fixed', the visible fraction of the D dims.
+
+  Returns:
+    [D] float32 mask to multiply the encoding by.
+  """
+  band_ids = np.asarray(band_ids)
+  size = band_ids.shape[0]
+  if mode == 'paper':
+    num_bands = int(band_ids.max()) + 1 if size else 0
+    visible = band_visibility(step, end_step, max(num_bands, 1))
+    mask = jnp.where(band_ids < 0, 1.0, visible[np.maximum(band_ids, 0)])
+    return _clip_while_active(mask, step, end_step)
+  if mode == 'release_jax':
+    return _clip_while_active(_release_jax_mask(step, end_step, size), step, end_step)
+  if mode == 'fixed':
+    if fixed_ratio is None or not 0 <= fixed_ratio <= 1:
+      raise ValueError(f"freq_reg_mode='fixed' needs freq_reg_fixed_ratio in [0, 1], got {fixed_ratio}.")
+    return jnp.asarray(np.arange(size) < int(size * fixed_ratio), jnp.float32)
+  raise ValueError(f'Unknown freq_reg_mode {mode!r}; use one of {MODES}.')

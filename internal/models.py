@@ -1,0 +1,191 @@
+"""mip-NeRF (two levels sharing one MLP) with FreeNeRF's masked integrated positional encoding.
+
+The frequency masks enter `__call__` as arrays, so a step-dependent mask never retraces.
+"""
+from typing import Callable, Optional
+
+import flax.linen as nn
+import gin
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from internal import encoding
+from internal import ray_sampling
+from internal import rendering
+
+gin.external_configurable(jax.nn.softplus, module='jax.nn')
+gin.external_configurable(jax.nn.relu, module='jax.nn')
+
+MATMUL_DTYPES = {'float32': jnp.float32, 'bfloat16': jnp.bfloat16}
+
+
+def _dense(features, matmul_dtype):
+  """A he-uniform Dense layer whose matmul operands are cast to `matmul_dtype`.
+
+  The product always accumulates and returns float32 (preferred_element_type): bf16 operands with
+  f32 accumulation are what makes bf16 faster on CPUs and GPUs without bf16 outputs' rounding.
+  """
+  operand_dtype = MATMUL_DTYPES[matmul_dtype]
+
+  def dot_general(lhs, rhs, dims, precision=None, preferred_element_type=None):
+    del preferred_element_type
+    return jax.lax.dot_general(lhs.astype(operand_dtype), rhs.astype(operand_dtype), dims,
+                               precision=precision, preferred_element_type=jnp.float32)
+
+  kwargs = {} if matmul_dtype == 'float32' else {'dot_general': dot_general}
+  return nn.Dense(features, kernel_init=jax.nn.initializers.he_uniform(), **kwargs)
+
+
+@gin.configurable
+class MLP(nn.Module):
+  """The NeRF MLP: a trunk with one skip connection, a density head, and a view-dependent branch."""
+  net_depth: int = 8  # Layers of the trunk.
+  net_width: int = 256  # Width of the trunk.
+  net_depth_condition: int = 1  # Layers of the view branch.
+  net_width_condition: int = 128  # Width of the view branch.
+  skip_layer: int = 4  # The input is concatenated after every skip_layer-th trunk layer.
+  num_rgb_channels: int = 3
+  activation: Callable = jax.nn.relu
+  matmul_dtype: str = 'float32'  # 'float32' or 'bfloat16' operands (float32 accumulation).
+
+  def setup(self):
+    if self.matmul_dtype not in MATMUL_DTYPES:
+      raise ValueError(f'MLP.matmul_dtype must be one of {list(MATMUL_DTYPES)}, '
+                       f'got {self.matmul_dtype!r}.')
+    self.trunk_layers = [_dense(self.net_width, self.matmul_dtype) for _ in range(self.net_depth)]
+    self.density_layer = _dense(1, self.matmul_dtype)
+    self.bottleneck_layer = _dense(self.net_width, self.matmul_dtype)
+    self.view_layers = [_dense(self.net_width_condition, self.matmul_dtype)
+                        for _ in range(self.net_depth_condition)]
+    self.rgb_layer = _dense(self.num_rgb_channels, self.matmul_dtype)
+
+  def trunk(self, x):
+    """[..., D_point] encoded points -> features [..., W], raw density [...]."""
+    inputs = x
+    for i, layer in enumerate(self.trunk_layers):
+      x = self.activation(layer(x))
+      if i % self.skip_layer == 0 and i > 0:
+        x = jnp.concatenate([x, inputs], axis=-1)
+    return x, self.density_layer(x)[..., 0]
+
+  def __call__(self, x, view_enc):
+    """Raw outputs for samples.
+
+    Args:
+      x: [..., S, D_point] masked encoded samples.
+      view_enc: [..., D_view] masked encoded view directions (one per ray), or None.
+
+    Returns:
+      raw_rgb [..., S, C], raw_density [..., S].
+    """
+    features, raw_density = self.trunk(x)
+    if view_enc is not None:
+      h = self.bottleneck_layer(features)
+      view = jnp.broadcast_to(view_enc[..., None, :], h.shape[:-1] + view_enc.shape[-1:])
+      h = jnp.concatenate([h, view], axis=-1)
+      for layer in self.view_layers:
+        h = self.activation(layer(h))
+    else:
+      h = features
+    return self.rgb_layer(h), raw_density
+
+
+@gin.configurable
+class MipNerfModel(nn.Module):
+  """mip-NeRF: coarse-to-fine levels that share one MLP, cone-traced Gaussians, IPE."""
+  num_levels: int = 2  # Sampling levels (coarse, fine).
+  num_samples: int = 128  # Intervals per level.
+  ray_shape: str = 'cone'  # 'cone' (frustums) or 'cylinder' (NDC / LLFF).
+  lindisp: bool = False  # Space the first level linearly in disparity.
+  single_jitter: bool = False  # One stratified jitter per ray instead of per interval.
+  resample_padding: float = 0.01  # Added to the blurred weight histogram before resampling.
+  stop_level_grad: bool = True  # No gradient between levels through the resampled positions.
+  use_viewdirs: bool = True  # Condition colour on view directions.
+  min_deg_point: int = 0  # Lowest band of the point IPE.
+  max_deg_point: int = 16  # One past the highest band of the point IPE (L = 16).
+  deg_view: int = 4  # Bands of the view-direction encoding.
+  append_identity: bool = True  # Concatenate the raw input in front of each encoding.
+  encoding_layout: str = 'sin_then_cos'  # See encoding.LAYOUTS.
+  density_activation: Callable = jax.nn.softplus
+  density_bias: float = -1.0  # Added to raw density before the activation.
+  density_noise: float = 1.0  # Std of Gaussian noise on raw density while training.
+  rgb_padding: float = 0.001  # Sigmoid colour is stretched to [-pad, 1 + pad].
+  mlp: Optional[MLP] = None  # None builds a gin-configured MLP().
+
+  def point_band_ids(self):
+    """Band of every dimension of the point encoding (for the frequency mask); [D_point]."""
+    return encoding.band_ids(3, self.min_deg_point, self.max_deg_point, self.append_identity,
+                             self.encoding_layout)
+
+  def view_band_ids(self):
+    """Band of every dimension of the view encoding; [D_view]."""
+    return encoding.band_ids(3, 0, self.deg_view, self.append_identity, self.encoding_layout)
+
+  def setup(self):
+    self.net = self.mlp if self.mlp is not None else MLP()
+
+  def _encode_points(self, means, covs, point_mask):
+    enc = encoding.integrated_pos_enc(means, covs, self.min_deg_point, self.max_deg_point,
+                                      self.append_identity, self.encoding_layout)
+    return enc * point_mask
+
+  def _normals(self, means, covs, point_mask):
+    """Unit normals -grad(density)/|grad| at the sample means; [..., S, 3] (one backward pass)."""
+    def density_of_means(net, m):
+      return net.trunk(self._encode_points(m, covs, point_mask))[1]
+    raw_density, vjp_fn = nn.vjp(density_of_means, self.net, means)
+    grad_means = vjp_fn(jnp.ones_like(raw_density))[1]
+    norm = jnp.sqrt(jnp.maximum(jnp.sum(grad_means**2, axis=-1, keepdims=True), 1e-20))
+    return -grad_means / norm
+
+  def __call__(self, rng, rays, randomized, white_background, point_mask, view_mask,
+               compute_normals=False):
+    """Renders rays level by level.
+
+    Args:
+      rng: PRNG key (used only when randomized).
+      rays: a `Rays` bundle with batch dims [...].
+      randomized: stratified sampling and density noise (training).
+      white_background: composite over white.
+      point_mask: [D_point] frequency mask for the point encoding.
+      view_mask: [D_view] frequency mask for the view encoding.
+      compute_normals: also render normals from the density gradient.
+
+    Returns:
+      A list with one dict per level: the outputs of `rendering.volumetric_rendering`, plus
+      t_vals [..., S + 1], density [..., S] and sample_rgb [..., S, 3].
+    """
+    view_enc = None
+    if self.use_viewdirs:
+      view_enc = encoding.pos_enc(rays.viewdirs, 0, self.deg_view, self.append_identity,
+                                  self.encoding_layout) * view_mask
+    outputs = []
+    for level in range(self.num_levels):
+      rng, sample_key, noise_key = jax.random.split(rng, 3)
+      if level == 0:
+        t_vals = ray_sampling.stratified_t_vals(sample_key, rays.near, rays.far, self.num_samples,
+                                                randomized, self.lindisp, self.single_jitter)
+      else:
+        t_vals = ray_sampling.resample_t_vals(sample_key, t_vals, outputs[-1]['weights'],
+                                              randomized, self.resample_padding,
+                                              self.stop_level_grad)
+      means, covs = ray_sampling.cast_rays(t_vals, rays.origins, rays.directions, rays.radii,
+                                           self.ray_shape)
+      raw_rgb, raw_density = self.net(self._encode_points(means, covs, point_mask), view_enc)
+      if randomized and self.density_noise > 0:
+        raw_density = raw_density + self.density_noise * jax.random.normal(
+            noise_key, raw_density.shape)
+      density = self.density_activation(raw_density + self.density_bias)
+      rgb = jax.nn.sigmoid(raw_rgb) * (1 + 2 * self.rgb_padding) - self.rgb_padding
+      normals = self._normals(means, covs, point_mask) if compute_normals else None
+      out = rendering.volumetric_rendering(rgb, density, t_vals, rays.directions,
+                                           white_background, normals)
+      out.update(t_vals=t_vals, density=density, sample_rgb=rgb)
+      outputs.append(out)
+    return outputs
+
+
+def point_and_view_band_ids(model):
+  """(point band ids [D_point], view band ids [D_view]) of a model, numpy int arrays."""
+  return np.asarray(model.point_band_ids()), np.asarray(model.view_band_ids())

@@ -1,0 +1,190 @@
+"""Sampling along rays and turning ray intervals into Gaussians (mip-NeRF's cone tracing).
+
+Shapes: `[...]` are ray batch dims, S the number of samples (intervals) per ray, so a ray carries
+S + 1 interval edges `t_vals [..., S + 1]`.
+"""
+import jax
+import jax.numpy as jnp
+
+from internal import math_utils
+
+_TINY = 1e-10
+
+
+def conical_frustum_to_gaussian(t0, t1, base_radius):
+  """Moments of a conical frustum along t in [t0, t1] of a cone with radius base_radius * t.
+
+  Uses mip-NeRF's stable parameterization in the interval mid-point mu and half-width hw.
+
+  Args:
+    t0, t1: [..., S] interval ends (t0 <= t1, both >= 0).
+    base_radius: [..., 1] cone radius at t = 1.
+
+  Returns:
+    t_mean [..., S], t_var [..., S] (along the ray), r_var [..., S] (perpendicular, per axis).
+  """
+  mu = (t0 + t1) / 2
+  hw = (t1 - t0) / 2
+  denom = jnp.maximum(3 * mu**2 + hw**2, _TINY)
+  t_mean = mu + (2 * mu * hw**2) / denom
+  t_var = hw**2 / 3 - (4 / 15) * (hw**4 * (12 * mu**2 - hw**2)) / denom**2
+  r_var = base_radius**2 * (mu**2 / 4 + (5 / 12) * hw**2 - (4 / 15) * hw**4 / denom)
+  return t_mean, jnp.maximum(t_var, 0.0), jnp.maximum(r_var, 0.0)
+
+
+def cylinder_to_gaussian(t0, t1, radius):
+  """Moments of a cylinder segment of constant radius along t in [t0, t1] (used with NDC).
+
+  Returns:
+    t_mean [..., S], t_var [..., S], r_var [..., S] as in `conical_frustum_to_gaussian`.
+  """
+  t_mean = (t0 + t1) / 2
+  t_var = (t1 - t0)**2 / 12
+  r_var = jnp.broadcast_to(radius**2 / 4, t_mean.shape)
+  return t_mean, t_var, r_var
+
+
+def lift_gaussian(directions, t_mean, t_var, r_var):
+  """Lifts 1D moments along a ray to a 3D Gaussian with diagonal covariance.
+
+  Args:
+    directions: [..., 3] ray directions (any nonzero length; t is measured along them).
+    t_mean, t_var, r_var: [..., S].
+
+  Returns:
+    mean [..., S, 3] (relative to the origin), cov_diag [..., S, 3].
+  """
+  d = directions[..., None, :]
+  mean = d * t_mean[..., None]
+  d_sq = d**2
+  d_mag_sq = jnp.maximum(jnp.sum(d_sq, axis=-1, keepdims=True), _TINY)
+  null_outer_diag = 1 - d_sq / d_mag_sq
+  cov_diag = t_var[..., None] * d_sq + r_var[..., None] * null_outer_diag
+  return mean, cov_diag
+
+
+def cast_rays(t_vals, origins, directions, radii, ray_shape):
+  """Gaussians of every interval between consecutive `t_vals`.
+
+  Args:
+    t_vals: [..., S + 1] interval edges.
+    origins, directions: [..., 3]; radii: [..., 1].
+    ray_shape: 'cone' (frustums, mip-NeRF) or 'cylinder' (NDC / LLFF).
+
+  Returns:
+    means [..., S, 3] in world space, covs [..., S, 3] diagonal covariances.
+  """
+  t0, t1 = t_vals[..., :-1], t_vals[..., 1:]
+  if ray_shape == 'cone':
+    moments = conical_frustum_to_gaussian(t0, t1, radii)
+  elif ray_shape == 'cylinder':
+    moments = cylinder_to_gaussian(t0, t1, radii)
+  else:
+    raise ValueError(f"Unknown ray_shape {ray_shape!r}; use 'cone' or 'cylinder'.")
+  means, covs = lift_gaussian(directions, *moments)
+  return means + origins[..., None, :], covs
+
+
+def stratified_t_vals(rng, near, far, num_samples, randomized, lindisp=False,
+                      single_jitter=False):
+  """Interval edges between near and far, jittered within their strata when randomized.
+
+  Args:
+    rng: PRNG key (unused unless randomized).
+    near, far: [..., 1].
+    num_samples: S, the number of intervals.
+    randomized: jitter the edges.
+    lindisp: space the edges linearly in disparity instead of depth.
+    single_jitter: one jitter per ray (all edges shift by the same fraction of their stratum).
+
+  Returns:
+    t_vals [..., S + 1], sorted, within [near, far].
+  """
+  u = jnp.linspace(0.0, 1.0, num_samples + 1)
+  if lindisp:
+    t_vals = 1.0 / (1.0 / near * (1.0 - u) + 1.0 / far * u)
+  else:
+    t_vals = near * (1.0 - u) + far * u
+  if not randomized:
+    return t_vals
+  mids = 0.5 * (t_vals[..., 1:] + t_vals[..., :-1])
+  upper = jnp.concatenate([mids, t_vals[..., -1:]], axis=-1)
+  lower = jnp.concatenate([t_vals[..., :1], mids], axis=-1)
+  jitter_shape = t_vals.shape[:-1] + (1,) if single_jitter else t_vals.shape
+  t_rand = jax.random.uniform(rng, jitter_shape)
+  return lower + (upper - lower) * t_rand
+
+
+def sample_pdf(rng, bins, weights, num_samples, randomized, eps=1e-5):
+  """Draws sorted samples from the piecewise-constant density given by `weights` over `bins`.
+
+  Inverse-CDF sampling: with randomized, one uniform per stratum of [0, 1); else evenly spaced.
+
+  Args:
+    rng: PRNG key (unused unless randomized).
+    bins: [..., B + 1] sorted bin edges.
+    weights: [..., B] non-negative weights (all-zero rows sample uniformly).
+    num_samples: number of samples to draw.
+    randomized: stratified random u instead of evenly spaced u.
+
+  Returns:
+    [..., num_samples] sorted samples within [bins[0], bins[-1]].
+  """
+  num_bins = weights.shape[-1]
+  weight_sum = jnp.sum(weights, axis=-1, keepdims=True)
+  # Rows with (near) zero total weight get a uniform density instead of a division by zero.
+  padding = jnp.maximum(0.0, eps - weight_sum)
+  weights = weights + padding / num_bins
+  pdf = weights / (weight_sum + padding)
+  cdf = jnp.minimum(1.0, jnp.cumsum(pdf[..., :-1], axis=-1))
+  zeros = jnp.zeros_like(cdf[..., :1])
+  cdf = jnp.concatenate([zeros, cdf, jnp.ones_like(zeros)], axis=-1)  # [..., B + 1]
+  if randomized:
+    step = 1.0 / num_samples
+    u = jnp.arange(num_samples) * step
+    u = u + jax.random.uniform(rng, cdf.shape[:-1] + (num_samples,), maxval=step - eps)
+    u = jnp.minimum(u, 1.0 - eps)
+  else:
+    u = jnp.broadcast_to(jnp.linspace(0.0, 1.0 - eps, num_samples), cdf.shape[:-1] + (num_samples,))
+  # Index of the last cdf edge <= u: the bin that u falls into.
+  below = jnp.sum(cdf[..., None, :] <= u[..., :, None], axis=-1) - 1
+  below = jnp.clip(below, 0, num_bins - 1)
+  take = lambda a, i: jnp.take_along_axis(a, i, axis=-1)
+  cdf0, cdf1 = take(cdf, below), take(cdf, below + 1)
+  bin0, bin1 = take(bins, below), take(bins, below + 1)
+  frac = jnp.clip(math_utils.safe_divide(u - cdf0, cdf1 - cdf0), 0.0, 1.0)
+  return bin0 + frac * (bin1 - bin0)
+
+
+def blur_weights(weights, padding):
+  """mip-NeRF's histogram blur: 2-tap max-pool, then 2-tap average, plus a constant padding.
+
+  Args:
+    weights: [..., S].
+    padding: scalar added to every bin, so no interval gets probability 0.
+
+  Returns:
+    [..., S].
+  """
+  padded = jnp.concatenate([weights[..., :1], weights, weights[..., -1:]], axis=-1)
+  maxed = jnp.maximum(padded[..., :-1], padded[..., 1:])
+  return 0.5 * (maxed[..., :-1] + maxed[..., 1:]) + padding
+
+
+def resample_t_vals(rng, t_vals, weights, randomized, padding=0.01, stop_grad=True):
+  """New interval edges for the next level, drawn from the blurred weights of this level.
+
+  Args:
+    rng: PRNG key.
+    t_vals: [..., S + 1] this level's edges.
+    weights: [..., S] this level's compositing weights.
+    randomized: stratified random draws.
+    padding: added to the blurred histogram (mip-NeRF: 0.01).
+    stop_grad: no gradient flows from the next level into this one through the edges.
+
+  Returns:
+    [..., S + 1] new sorted edges.
+  """
+  blurred = blur_weights(weights, padding)
+  new_t_vals = sample_pdf(rng, t_vals, blurred, t_vals.shape[-1], randomized)
+  return jax.lax.stop_gradient(new_t_vals) if stop_grad else new_t_vals
