@@ -19,6 +19,8 @@ class Config:
   # Data.
   dataset_loader: str = 'blender'  # Which loader reads `data_dir`.
   data_dir: Optional[str] = None  # Scene folder.
+  synthetic_scene: Optional[str] = None  # If set and data_dir is empty, generate this scene there.
+  synthetic_res: int = 64  # Image size of a generated scene.
   factor: int = 1  # Integer image downsampling factor.
   white_background: bool = True  # Composite RGBA images (and renders) over white.
   num_train_views: Optional[int] = None  # Few-shot: use the first n ids of the split (None: all).
@@ -67,8 +69,20 @@ def _first_line(error):
   return ' / '.join(lines[:3]) if lines else type(error).__name__
 
 
+CONFIG_DIR = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), 'configs')
+_search_path_added = []
+
+
+def _add_search_path_once():
+  if not _search_path_added:
+    gin.add_config_file_search_path(CONFIG_DIR)
+    _search_path_added.append(CONFIG_DIR)
+
+
 def load_config(gin_configs=(), gin_bindings=()):
   """Parses gin files and bindings and returns the Config.
+
+  `include 'NAME.gin'` inside a gin file finds files of the project's configs/ folder.
 
   Raises:
     ConfigError: a missing gin file, or an unknown configurable or parameter (never skipped).
@@ -77,6 +91,7 @@ def load_config(gin_configs=(), gin_bindings=()):
     if not os.path.isfile(path):
       raise ConfigError(f'Gin config file not found: {path}. Pass an existing file to --gin_configs.')
   gin.clear_config()
+  _add_search_path_once()
   try:
     gin.parse_config_files_and_bindings(list(gin_configs), list(gin_bindings),
                                         skip_unknown=False)
