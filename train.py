@@ -37,6 +37,8 @@ def train(config):
   restored = checkpointer.restore_latest(state)
   state = state if restored is None else restored
   start = int(state.step)
+  if start:
+    print(f'Resuming from step {start} ({checkpointer.directory}).')
   logging_utils.save_gin_config(config.checkpoint_dir)
   logger = logging_utils.SummaryLogger(config.checkpoint_dir)
   step_fn = train_utils.make_train_step(model, config)

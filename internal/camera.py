@@ -70,6 +70,13 @@ def _split_pose(c2w):
   return c2w[:3, :3], c2w[:3, 3]
 
 
+def world_rays(c2w, h, w, focal):
+  """float64 origins [h, w, 3] and directions [h, w, 3] (camera z = -1) of a pinhole camera."""
+  rotation, position = _split_pose(c2w)
+  directions = pixel_directions(h, w, focal) @ rotation.T
+  return np.broadcast_to(position, directions.shape), directions
+
+
 def rays_from_camera(c2w, h, w, focal, near, far):
   """Rays [h, w, ...] through the pixel centres of a pinhole camera.
 
@@ -84,12 +91,11 @@ def rays_from_camera(c2w, h, w, focal, near, far):
     = R @ camera direction (camera z = -1, not normalized), viewdirs [h, w, 3] unit directions,
     radii [h, w, 1] (see `pixel_radii`), near/far [h, w, 1] and lossmult [h, w, 1] of ones.
   """
-  rotation, position = _split_pose(c2w)
-  directions = pixel_directions(h, w, focal) @ rotation.T
+  origins, directions = world_rays(c2w, h, w, focal)
   viewdirs = directions / np.linalg.norm(directions, axis=-1, keepdims=True)
   ones = np.ones((h, w, 1), dtype=np.float32)
   return rays_lib.Rays(
-      origins=np.broadcast_to(position, (h, w, 3)).astype(np.float32),
+      origins=origins.astype(np.float32),
       directions=directions.astype(np.float32),
       viewdirs=viewdirs.astype(np.float32),
       radii=pixel_radii(directions).astype(np.float32),

@@ -1,9 +1,11 @@
 """TensorBoard event files (tensorboardX: no TensorFlow needed) and the saved resolved config."""
 import os
+import struct
 
 import gin
 import numpy as np
 import tensorboardX
+from tensorboardX.proto import event_pb2
 
 
 def save_gin_config(checkpoint_dir, name='config.gin'):
@@ -22,8 +24,10 @@ class SummaryLogger:
     self._writer = tensorboardX.SummaryWriter(os.path.join(checkpoint_dir, subdir))
 
   def scalars(self, step, values, prefix=''):
+    """Writes and flushes, so a killed run keeps the scalars logged before the kill."""
     for name, value in values.items():
       self._writer.add_scalar(prefix + name, float(value), step)
+    self._writer.flush()
 
   def image(self, step, name, image):
     """image: [H, W, 3] or [H, W] float in [0, 1]."""
@@ -35,3 +39,31 @@ class SummaryLogger:
   def close(self):
     self._writer.flush()
     self._writer.close()
+
+
+def _records(path):
+  """Yields the payloads of a TFRecord file (length, crc, data, crc), skipping a torn tail."""
+  with open(path, 'rb') as f:
+    while True:
+      header = f.read(12)
+      if len(header) < 12:
+        return
+      length = struct.unpack('<Q', header[:8])[0]
+      data = f.read(length)
+      if len(f.read(4)) < 4 or len(data) < length:
+        return
+      yield data
+
+
+def read_scalars(log_dir, tag):
+  """{step: value} of one scalar tag from the event files in `log_dir` (no TensorFlow needed)."""
+  values = {}
+  for name in sorted(os.listdir(log_dir)):
+    if 'tfevents' not in name:
+      continue
+    for payload in _records(os.path.join(log_dir, name)):
+      event = event_pb2.Event.FromString(payload)
+      for value in event.summary.value:
+        if value.tag == tag:
+          values[event.step] = value.simple_value
+  return values

@@ -403,9 +403,9 @@ def _table():
       Sphere((0.0, 0.0, 0.1), 0.6, _checker((0.85, 0.3, 0.2), (0.9, 0.9, 0.85), 8.0)),
       Box((0.0, 0.0, -0.38), (0.7, 0.7, 0.12), _stripes((0.3, 0.5, 0.8), (0.9, 0.9, 0.9), 7.0, 1)),
   )
-  table = Plane((0.0, 0.0, -0.5), (0.0, 0.0, 1.0), (2.5, 2.5),
+  table = Plane((0.0, 0.0, -0.5), (0.0, 0.0, 1.0), (2.0, 2.0),
                 _checker((0.85, 0.85, 0.8), (0.6, 0.6, 0.55), 2.0))
-  rig = HemisphereRig(elevation_deg=(20.0, 60.0), azimuth_deg=(-140.0, -40.0),
+  rig = HemisphereRig(far=7.0, elevation_deg=(20.0, 60.0), azimuth_deg=(-140.0, -40.0),
                       test_elevation_deg=40.0)
   return Scene('table', objects, Effects(table_plane=True, shadows=True), rig,
                background=(0.05, 0.05, 0.06), table=table)

@@ -1,0 +1,131 @@
+"""Tests of internal/camera.py: pixel directions, rays, radii, projection and look-at poses."""
+import numpy as np
+import pytest
+
+from internal import camera
+
+
+def _random_pose(seed):
+  """A random rotation (det +1) and position as a [4, 4] camera-to-world matrix."""
+  rng = np.random.default_rng(seed)
+  q, r = np.linalg.qr(rng.normal(size=(3, 3)))
+  q = q * np.sign(np.diag(r))
+  if np.linalg.det(q) < 0:
+    q[:, 0] = -q[:, 0]
+  c2w = np.eye(4)
+  c2w[:3, :3], c2w[:3, 3] = q, rng.normal(size=3) * 3
+  return c2w
+
+
+def test_focal_and_fov_round_trip():
+  focal = camera.focal_from_fov(0.6911112070083618, 800)
+  assert focal == pytest.approx(1111.1110311937682)
+  assert camera.fov_from_focal(focal, 800) == pytest.approx(0.6911112070083618)
+
+
+def test_pixel_directions_follow_the_closed_form():
+  h, w, focal = 3, 4, 2.0
+  dirs = camera.pixel_directions(h, w, focal)
+  assert dirs.shape == (h, w, 3)
+  i, j = np.meshgrid(np.arange(h), np.arange(w), indexing='ij')
+  np.testing.assert_allclose(dirs[..., 0], (j - w / 2 + 0.5) / focal)
+  np.testing.assert_allclose(dirs[..., 1], -(i - h / 2 + 0.5) / focal)
+  np.testing.assert_array_equal(dirs[..., 2], -1.0)
+  # Pixel centres are symmetric about the principal point.
+  np.testing.assert_allclose(dirs[:, ::-1, 0], -dirs[..., 0])
+  np.testing.assert_allclose(dirs[::-1, :, 1], -dirs[..., 1])
+
+
+def test_intrinsics_map_directions_to_pixel_centres():
+  h, w, focal = 5, 7, 3.5
+  k = camera.intrinsics(focal, h, w)
+  dirs = camera.pixel_directions(h, w, focal)
+  opencv = dirs * np.array([1.0, -1.0, -1.0])  # OpenGL camera axes -> OpenCV axes
+  pixels = opencv @ k.T
+  pixels = pixels[..., :2] / pixels[..., 2:]
+  i, j = np.meshgrid(np.arange(h), np.arange(w), indexing='ij')
+  np.testing.assert_allclose(pixels, np.stack([j + 0.5, i + 0.5], -1), atol=1e-12)
+
+
+def test_rays_from_camera_fields():
+  c2w = _random_pose(0)
+  h, w, focal = 6, 5, 4.0
+  rays = camera.rays_from_camera(c2w, h, w, focal, near=2.0, far=6.0)
+  for field, width in (('origins', 3), ('directions', 3), ('viewdirs', 3), ('radii', 1),
+                       ('near', 1), ('far', 1), ('lossmult', 1)):
+    value = getattr(rays, field)
+    assert value.shape == (h, w, width), field
+    assert value.dtype == np.float32, field
+  expected = camera.pixel_directions(h, w, focal) @ c2w[:3, :3].T
+  np.testing.assert_allclose(rays.directions, expected, rtol=1e-6, atol=1e-6)
+  np.testing.assert_allclose(rays.origins, np.broadcast_to(c2w[:3, 3], (h, w, 3)), rtol=1e-6)
+  np.testing.assert_allclose(np.linalg.norm(rays.viewdirs, axis=-1), 1.0, rtol=1e-6)
+  np.testing.assert_allclose(np.cross(rays.viewdirs, rays.directions), 0.0, atol=1e-6)
+  np.testing.assert_array_equal(rays.near, 2.0)
+  np.testing.assert_array_equal(rays.far, 6.0)
+  np.testing.assert_array_equal(rays.lossmult, 1.0)
+  # The camera-space z of every direction is -1: t along directions is z-depth.
+  camera_z = np.asarray(rays.directions, np.float64) @ c2w[:3, 2]
+  np.testing.assert_allclose(camera_z, -1.0, rtol=1e-6)
+
+
+def test_rays_accept_3x4_and_4x4():
+  c2w = _random_pose(1)
+  a = camera.rays_from_camera(c2w, 4, 4, 3.0, 1.0, 2.0)
+  b = camera.rays_from_camera(c2w[:3], 4, 4, 3.0, 1.0, 2.0)
+  np.testing.assert_array_equal(a.directions, b.directions)
+  np.testing.assert_array_equal(a.origins, b.origins)
+  with pytest.raises(ValueError, match='c2w'):
+    camera.rays_from_camera(np.eye(3), 4, 4, 3.0, 1.0, 2.0)
+
+
+@pytest.mark.parametrize('seed', [0, 1, 2])
+def test_radii_match_closed_form_for_constant_gap(seed):
+  focal = 37.5
+  rays = camera.rays_from_camera(_random_pose(seed), 9, 11, focal, 2.0, 6.0)
+  np.testing.assert_allclose(rays.radii, 2.0 / np.sqrt(12.0) / focal, rtol=1e-5)
+
+
+def test_radii_use_row_gaps_and_reuse_the_last_one():
+  rows = np.array([0.0, 1.0, 3.0, 6.0])[:, None, None]
+  directions = np.concatenate([np.zeros((4, 2, 2)), np.broadcast_to(rows, (4, 2, 1))], -1)
+  radii = camera.pixel_radii(directions)[..., 0] / camera.RADIUS_SCALE
+  np.testing.assert_allclose(radii, np.array([[1, 1], [2, 2], [3, 3], [3, 3]]))
+
+
+def test_radii_of_a_single_row_use_column_gaps():
+  radii = camera.pixel_radii(camera.pixel_directions(1, 4, 2.0))
+  np.testing.assert_allclose(radii, camera.RADIUS_SCALE / 2.0)
+
+
+def test_project_points_inverts_rays():
+  c2w = _random_pose(3)
+  h, w, focal = 7, 9, 6.0
+  rays = camera.rays_from_camera(c2w, h, w, focal, 0.0, 1.0)
+  t = np.random.default_rng(0).uniform(1.0, 5.0, (h, w, 1))
+  xy, depth = camera.project_points(rays.origins + t * rays.directions, c2w, h, w, focal)
+  i, j = np.meshgrid(np.arange(h), np.arange(w), indexing='ij')
+  np.testing.assert_allclose(xy, np.stack([j + 0.5, i + 0.5], -1), atol=1e-4)
+  np.testing.assert_allclose(depth, t[..., 0], rtol=1e-5)
+
+
+def test_look_at_builds_an_opengl_camera():
+  eye, target = np.array([1.0, -3.0, 2.0]), np.array([0.2, 0.1, -0.3])
+  c2w = camera.look_at(eye, target)
+  rotation = c2w[:3, :3]
+  np.testing.assert_allclose(rotation.T @ rotation, np.eye(3), atol=1e-12)
+  assert np.linalg.det(rotation) == pytest.approx(1.0)
+  forward = (target - eye) / np.linalg.norm(target - eye)
+  np.testing.assert_allclose(rotation @ [0.0, 0.0, -1.0], forward, atol=1e-12)
+  assert rotation[2, 1] > 0  # camera up leans towards world +z
+  assert abs(rotation[2, 0]) < 1e-12  # camera right stays horizontal
+  np.testing.assert_array_equal(c2w[:3, 3], eye)
+  np.testing.assert_array_equal(c2w[3], [0, 0, 0, 1])
+  # The target projects to the image centre.
+  xy, _ = camera.project_points(target, c2w, 10, 20, 5.0)
+  np.testing.assert_allclose(xy, [10.0, 5.0], atol=1e-9)
+
+
+def test_look_at_rejects_view_parallel_to_up():
+  with pytest.raises(ValueError, match='parallel'):
+    camera.look_at([0.0, 0.0, 4.0], [0.0, 0.0, 0.0])
