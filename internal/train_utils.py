@@ -33,6 +33,19 @@ def make_optimizer(config):
   return optax.scale_by_adam(b1=config.adam_beta1, b2=config.adam_beta2, eps=config.adam_eps)
 
 
+def frequency_reg_end(config):
+  """T_reg in steps, from the config's step count or ratio."""
+  return freq_reg.regularization_end(config.max_steps, config.freq_reg_end_steps,
+                                     config.freq_reg_end_ratio)
+
+
+def frequency_front(config, step):
+  """Fraction of the frequency schedule done at `step` (1 when freq_reg is off), for logging."""
+  if not config.freq_reg or config.freq_reg_mode == 'fixed':
+    return jnp.ones((), jnp.float32)
+  return jnp.clip(jnp.asarray(step, jnp.float32) / max(frequency_reg_end(config), 1), 0.0, 1.0)
+
+
 def frequency_masks(config, model, step):
   """Point and view-direction masks at training `step` (all ones when freq_reg is off).
 
@@ -47,8 +60,7 @@ def frequency_masks(config, model, step):
   point_ids, view_ids = np.asarray(model.point_band_ids()), np.asarray(model.view_band_ids())
   if not config.freq_reg:
     return jnp.ones(point_ids.shape, jnp.float32), jnp.ones(view_ids.shape, jnp.float32)
-  end = freq_reg.regularization_end(config.max_steps, config.freq_reg_end_steps,
-                                    config.freq_reg_end_ratio)
+  end = frequency_reg_end(config)
   make = lambda ids: freq_reg.encoding_mask(step, end, ids, config.freq_reg_mode,
                                             config.freq_reg_fixed_ratio)
   return make(point_ids), make(view_ids)
@@ -143,6 +155,7 @@ def make_train_step(model, config) -> Callable:
     stats.update(grad_norm=_tree_norm(grads), grad_norm_value_clipped=_tree_norm(value_clipped),
                  grad_norm_clipped=_tree_norm(clipped), grad_finite=finite.astype(jnp.float32),
                  learning_rate=lr, point_mask_mean=jnp.mean(point_mask),
+                 freq_reg_front=frequency_front(config, step),
                  skipped_updates=new_state.skipped_updates)
     return new_state, stats
 
