@@ -35,15 +35,16 @@ def reduce_angle(x):
   XLA's sin/cos are only guaranteed accurate near zero on some backends, and `x % (2 pi)` in float32
   loses ~|x| * 1e-7 of absolute accuracy. Here n is split into three 8-bit pieces and 2*pi into four
   words so every product except the smallest is exact. Measured absolute error against float64
-  (tests/math_utils_test.py): <= 1e-6 for |x| <= 1e8, ~1e-5 for |x| near 2**31 (the float32 input
-  itself is taken as exact).
+  (tests/math_utils_test.py): <= 1e-6 for |x| <= 1e8, <= 2e-6 + 1.6e-14 |x| beyond (2.8e-5 at
+  2e9; the float32 input itself is taken as exact).
 
   Args:
     x: float32 array of any shape.
 
   Returns:
-    float32 array of the same shape, within about [-3 pi, 3 pi] (n may be off by one or two for
-    |x| > 2**24, which does not matter for sin and cos).
+    float32 array of the same shape, within [-3 pi, 3 pi] for |x| <= 1e8. Above 2**24 the float32
+    n has no unit precision (off by up to ~|x| 2**-24 / 2 pi), so |r| grows (to ~180 at 2e9) and its
+    float32 rounding is what limits the accuracy there.
   """
   x = jnp.asarray(x, jnp.float32)
   n = jnp.round(x * np.float32(1 / (2 * np.pi)))

@@ -5,10 +5,14 @@ S + 1 interval edges `t_vals [..., S + 1]`.
 """
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from internal import math_utils
 
-_TINY = 1e-10
+# Guards 0 / 0 only (mu = hw = 0, or a zero direction). It must stay far below any real value: a
+# clamp of 1e-10 here silently corrupted the moments of intervals with t1 < ~1e-5 (t_mean of
+# [0, 1e-7] was 33 % off) and the covariance of directions with |d| < 1e-5.
+_TINY = float(np.finfo(np.float32).tiny)
 
 
 def conical_frustum_to_gaussian(t0, t1, base_radius):
@@ -25,10 +29,14 @@ def conical_frustum_to_gaussian(t0, t1, base_radius):
   """
   mu = (t0 + t1) / 2
   hw = (t1 - t0) / 2
-  denom = jnp.maximum(3 * mu**2 + hw**2, _TINY)
-  t_mean = mu + (2 * mu * hw**2) / denom
-  t_var = hw**2 / 3 - (4 / 15) * (hw**4 * (12 * mu**2 - hw**2)) / denom**2
-  r_var = base_radius**2 * (mu**2 / 4 + (5 / 12) * hw**2 - (4 / 15) * hw**4 / denom)
+  mu_sq, hw_sq = mu**2, hw**2
+  denom = jnp.maximum(3 * mu_sq + hw_sq, _TINY)
+  # Written with the bounded ratios hw^2 / denom (in [0, 1]) and (12 mu^2 - hw^2) / denom (in
+  # [-1, 4]) so that nothing like denom^2 can underflow for tiny intervals near t = 0.
+  ratio = hw_sq / denom
+  t_mean = mu + 2 * mu * ratio
+  t_var = hw_sq / 3 - (4 / 15) * hw_sq * ratio * ((12 * mu_sq - hw_sq) / denom)
+  r_var = base_radius**2 * (mu_sq / 4 + (5 / 12) * hw_sq - (4 / 15) * hw_sq * ratio)
   return t_mean, jnp.maximum(t_var, 0.0), jnp.maximum(r_var, 0.0)
 
 
@@ -58,7 +66,11 @@ def lift_gaussian(directions, t_mean, t_var, r_var):
   mean = d * t_mean[..., None]
   d_sq = d**2
   d_mag_sq = jnp.maximum(jnp.sum(d_sq, axis=-1, keepdims=True), _TINY)
-  null_outer_diag = 1 - d_sq / d_mag_sq
+  # diag(I - d d^T / |d|^2)_i = (sum of the other two d_j^2) / |d|^2, formed without the
+  # cancellation of 1 - d_i^2 / |d|^2 (which left ~1e-7 r_var on the axis of an axis-aligned ray).
+  x_sq, y_sq, z_sq = d_sq[..., 0], d_sq[..., 1], d_sq[..., 2]
+  others_sq = jnp.stack([y_sq + z_sq, x_sq + z_sq, x_sq + y_sq], axis=-1)
+  null_outer_diag = others_sq / d_mag_sq
   cov_diag = t_var[..., None] * d_sq + r_var[..., None] * null_outer_diag
   return mean, cov_diag
 

@@ -20,7 +20,7 @@ def compute_weights(density, t_vals, directions):
   """
   delta = (t_vals[..., 1:] - t_vals[..., :-1]) * jnp.linalg.norm(directions[..., None, :], axis=-1)
   density_delta = density * delta
-  alpha = 1 - jnp.exp(-density_delta)
+  alpha = -jnp.expm1(-density_delta)  # 1 - exp(-x) without cancellation for small x
   # Transmittance before each sample; a cumsum in log space stays exact for huge densities.
   optical_depth = jnp.concatenate(
       [jnp.zeros_like(density_delta[..., :1]), jnp.cumsum(density_delta[..., :-1], axis=-1)],

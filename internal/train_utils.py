@@ -84,7 +84,7 @@ def create_train_state(model, config, example_rays):
 
 
 def _tree_norm(tree):
-  return optax.global_norm(tree)
+  return optax.tree.norm(tree)
 
 
 def _tree_all_finite(tree):

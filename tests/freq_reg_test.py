@@ -1,0 +1,212 @@
+"""Tests of internal/freq_reg.py: every step of small schedules against a float64 reference."""
+import functools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from internal import encoding
+from internal import freq_reg
+from tests import float64_reference as ref
+
+T = 30  # a small schedule, checked at every step 0 .. T + 3
+STEPS = np.arange(T + 4)
+
+
+def _ids(num_bands, append_identity=True, layout='sin_then_cos'):
+  """Band ids written from the layout description (not taken from encoding.py)."""
+  return ref.layout_band_ids(3, num_bands, append_identity, layout)
+
+
+@functools.lru_cache(maxsize=None)
+def _mask_fn(end_step, ids_tuple, mode, fixed_ratio=None):
+  """Masks at many steps at once: vmapped over a traced step, jitted once per schedule."""
+  ids = np.array(ids_tuple)
+  fn = lambda step: freq_reg.encoding_mask(step, end_step, ids, mode, fixed_ratio)
+  return jax.jit(jax.vmap(fn))
+
+
+def masks(steps, end_step, ids, mode, fixed_ratio=None):
+  return np.asarray(_mask_fn(end_step, tuple(int(i) for i in ids), mode, fixed_ratio)(
+      jnp.asarray(steps, jnp.int32)), np.float64)
+
+
+@pytest.mark.parametrize('layout', ['sin_then_cos', 'by_band'])
+@pytest.mark.parametrize('num_bands', [1, 4, 10, 16])
+def test_paper_mode_every_step(num_bands, layout):
+  ids = _ids(num_bands, True, layout)
+  got = masks(STEPS, T, ids, 'paper')
+  for t in STEPS:
+    expected = ref.paper_mask(int(t), T, ids)
+    np.testing.assert_allclose(got[t], expected, rtol=1e-6, atol=1e-6, err_msg=f'step {t}')
+    # "off" entries are exactly the clip value 1e-8 (in float32), never 0.
+    off = expected <= 1e-8
+    np.testing.assert_array_equal(got[t][off], np.float64(np.float32(1e-8)))
+  # The raw input is always visible (1 - 1e-8 rounds to 1.0 in float32).
+  assert np.all(got[:, ids < 0] == 1.0)
+  # From T on: exactly ones.
+  assert np.all(got[T:] == 1.0)
+
+
+@pytest.mark.parametrize('size,num_bands', [(99, 16), (27, 4), (63, 10)])
+def test_release_jax_mode_every_step(size, num_bands):
+  ids = _ids(num_bands)
+  assert len(ids) == size
+  got = masks(STEPS, T, ids, 'release_jax')
+  for t in STEPS:
+    expected = ref.release_jax_mask(int(t), T, size)
+    np.testing.assert_allclose(got[t], expected, rtol=1e-6, atol=2e-6, err_msg=f'step {t}')
+  assert np.all(got[T:] == 1.0)
+  # At step 0 only the first block (the raw x) is visible; everything else is 1e-8.
+  np.testing.assert_array_equal(got[0][:3], 1.0)
+  np.testing.assert_array_equal(got[0][3:], np.float64(np.float32(1e-8)))
+
+
+@pytest.mark.parametrize('end_step', [99, 297, 39600])
+def test_release_jax_fully_open_at_32_33_and_8_9(end_step):
+  """Point mask (99 dims) fully open from 32/33 of T, view mask (27 dims) from 8/9 of T."""
+  for size, num_bands, frac in [(99, 16, 32 / 33), (27, 4, 8 / 9)]:
+    first_open = int(round(frac * end_step))
+    assert first_open == frac * end_step  # these T make the opening step an integer
+    steps = np.arange(first_open - 2, first_open + 3)
+    got = masks(steps, end_step, _ids(num_bands), 'release_jax')
+    assert not np.all(got[1] == 1.0)  # one step before
+    assert np.all(got[2:] == 1.0), size
+    # Just before, only the last block is partly hidden.
+    assert np.all(got[1][:-3] == 1.0) and np.all(got[1][-3:] < 1.0)
+
+
+def test_release_jax_reveals_all_sines_before_any_cosine():
+  ids = _ids(16, True, 'sin_then_cos')
+  kinds, _ = ref.layout_kinds(3, 16, True, 'sin_then_cos')
+  sines, cosines = kinds == 'sin', kinds == 'cos'
+  got = masks(np.arange(T + 1), T, ids, 'release_jax')
+  saw_cosine = False
+  for t in range(T + 1):
+    if np.any(got[t][cosines] > 1e-8):
+      saw_cosine = True
+      assert np.all(got[t][sines] == 1.0), t
+  assert saw_cosine
+  # Halfway along (p = 33 * 15 / 30 + 1 = 17.5) sines are open, cosines still shut.
+  assert np.all(got[15][sines] == 1.0) and np.all(got[15][cosines][3:] <= 1e-8)
+  # In the by_band layout the same stepping reveals whole bands in order instead.
+  ids_bb = _ids(16, True, 'by_band')
+  got_bb = masks(np.arange(T), T, ids_bb, 'release_jax')
+  kinds_bb, _ = ref.layout_kinds(3, 16, True, 'by_band')
+  for k in range(16):
+    sin_k = got_bb[:, (ids_bb == k) & (kinds_bb == 'sin')]
+    cos_k = got_bb[:, (ids_bb == k) & (kinds_bb == 'cos')]
+    # the sine triple of band k opens one block ahead of its cosine triple
+    assert np.all(sin_k.min(-1) >= cos_k.max(-1) - 1e-7)
+
+
+@pytest.mark.parametrize('layout', ['sin_then_cos', 'by_band'])
+def test_paper_mode_reveals_sin_and_cos_of_a_band_together(layout):
+  ids = _ids(16, True, layout)
+  kinds, coords = ref.layout_kinds(3, 16, True, layout)
+  got = masks(STEPS, T, ids, 'paper')
+  for k in range(16):
+    for c in range(3):
+      s = got[:, (ids == k) & (kinds == 'sin') & (coords == c)]
+      co = got[:, (ids == k) & (kinds == 'cos') & (coords == c)]
+      np.testing.assert_array_equal(s, co)
+  # Bands open in order: band k is fully open no later than band k + 1 starts.
+  band = np.stack([got[:, ids == k][:, 0] for k in range(16)], axis=-1)  # [steps, L]
+  for k in range(15):
+    started = band[:, k + 1] > 1e-8
+    assert np.all(band[started, k] >= 1.0 - 1e-6)
+
+
+@pytest.mark.parametrize('mode', ['paper', 'release_jax'])
+@pytest.mark.parametrize('num_bands,layout', [(16, 'sin_then_cos'), (4, 'sin_then_cos'),
+                                              (16, 'by_band')])
+def test_masks_are_monotone_in_the_step(mode, num_bands, layout):
+  ids = _ids(num_bands, True, layout)
+  got = masks(STEPS, T, ids, mode)
+  assert np.all(np.diff(got, axis=0) >= 0)
+  assert np.all((got > 0) & (got <= 1))
+
+
+@pytest.mark.parametrize('ratio', [0.0, 0.1, 0.25, 0.5, 0.9, 1.0])
+@pytest.mark.parametrize('size,num_bands', [(99, 16), (27, 4)])
+def test_fixed_mode_keeps_the_lowest_fraction_at_every_step(ratio, size, num_bands):
+  ids = _ids(num_bands)
+  got = masks(STEPS, T, ids, 'fixed', ratio)
+  expected = ref.fixed_mask(size, ratio)
+  for t in STEPS:
+    np.testing.assert_array_equal(got[t], expected)  # off dims exactly 0
+  assert int(got[0].sum()) == int(size * ratio)
+
+
+def test_masks_do_not_retrace_for_a_new_step():
+  traces = []
+  ids = _ids(16)
+
+  @jax.jit
+  def f(step):
+    traces.append(1)
+    return freq_reg.encoding_mask(step, T, ids, 'paper')
+
+  a = f(jnp.int32(3))
+  b = f(jnp.int32(17))
+  assert len(traces) == 1
+  assert not np.array_equal(np.asarray(a), np.asarray(b))
+  # The traced and the eager Python-int step agree (to float32 rounding of 16 t / T: XLA may
+  # reassociate the jitted product, measured 9.5e-7 apart at t = 17).
+  np.testing.assert_allclose(np.asarray(b), np.asarray(freq_reg.encoding_mask(17, T, ids, 'paper')),
+                             rtol=0, atol=2e-6)
+
+
+def test_end_step_zero_means_no_regularization():
+  for mode in ('paper', 'release_jax'):
+    got = masks(np.arange(3), 0, _ids(16), mode)
+    assert np.all(got == 1.0)
+
+
+def test_band_visibility_closed_form():
+  for t in (0, 7, 15, 29, 30, 45):
+    got = np.asarray(freq_reg.band_visibility(t, T, 16), np.float64)
+    expected = np.clip(16 * t / T - np.arange(16), 0, 1)
+    np.testing.assert_allclose(got, expected, atol=1e-6)
+
+
+def test_regularization_end_from_steps_and_ratio():
+  assert freq_reg.regularization_end(44000, end_steps=1234) == 1234
+  assert freq_reg.regularization_end(44000, end_ratio=0.9) == 39600
+  assert freq_reg.regularization_end(88000, end_ratio=0.7) == 61600
+  assert freq_reg.regularization_end(132000, end_ratio=0.5) == 66000
+  assert freq_reg.regularization_end(101, end_ratio=0.5) in (50, 51)
+  assert freq_reg.regularization_end(100, end_ratio=0.0) == 0
+  assert freq_reg.regularization_end(100, end_ratio=1.0) == 100
+  assert isinstance(freq_reg.regularization_end(100, end_ratio=0.33), int)
+
+
+@pytest.mark.parametrize('kwargs,match', [
+    ({}, 'exactly one'),
+    ({'end_steps': 10, 'end_ratio': 0.5}, 'exactly one'),
+    ({'end_steps': -1}, 'freq_reg_end_steps'),
+    ({'end_ratio': 1.5}, 'freq_reg_end_ratio'),
+    ({'end_ratio': -0.1}, 'freq_reg_end_ratio'),
+])
+def test_regularization_end_errors(kwargs, match):
+  with pytest.raises(ValueError, match=match):
+    freq_reg.regularization_end(1000, **kwargs)
+
+
+def test_bad_mode_and_fixed_ratio_errors():
+  ids = encoding.band_ids(3, 0, 16, True, 'sin_then_cos')
+  with pytest.raises(ValueError, match="Unknown freq_reg_mode 'papr'"):
+    freq_reg.encoding_mask(1, T, ids, 'papr')
+  with pytest.raises(ValueError, match='freq_reg_fixed_ratio'):
+    freq_reg.encoding_mask(1, T, ids, 'fixed')
+  with pytest.raises(ValueError, match='freq_reg_fixed_ratio'):
+    freq_reg.encoding_mask(1, T, ids, 'fixed', fixed_ratio=1.2)
+
+
+def test_mask_is_float32_of_encoding_size():
+  for num_bands, size in ((16, 99), (4, 27)):
+    ids = encoding.band_ids(3, 0, num_bands, True, 'sin_then_cos')
+    for mode, ratio in (('paper', None), ('release_jax', None), ('fixed', 0.3)):
+      m = freq_reg.encoding_mask(5, T, ids, mode, ratio)
+      assert m.shape == (size,) and m.dtype == jnp.float32

@@ -1,0 +1,249 @@
+"""Tests of internal/train_utils.py: the train step learns, clips gradients in the release's order,
+survives NaN gradients (or reproduces the release's poisoning), and uses the schedule at step 1."""
+import dataclasses
+
+import gin
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from internal import configs
+from internal import models
+from internal import train_utils
+from internal.rays import Batch, Rays
+from tests import float64_reference as ref
+
+NUM_RAYS = 256
+
+
+def _config(**overrides):
+  gin.clear_config()  # no bindings from other tests leak into the defaults
+  settings = dict(max_steps=60, lr_init=1e-2, lr_final=1e-3, lr_delay_steps=5, lr_delay_mult=0.01,
+                  batch_size=NUM_RAYS)
+  settings.update(overrides)
+  return configs.Config(**settings)
+
+
+def _model(num_levels=2, num_samples=16):
+  mlp = models.MLP(net_depth=2, net_width=32, net_depth_condition=1, net_width_condition=16)
+  return models.MipNerfModel(num_levels=num_levels, num_samples=num_samples, mlp=mlp)
+
+
+def _batch(seed=0, n=NUM_RAYS):
+  """Rays from a sphere of radius 4 towards the origin; colours a smooth function of direction."""
+  rng = np.random.default_rng(seed)
+  origins = rng.normal(size=(n, 3))
+  origins = 4 * origins / np.linalg.norm(origins, axis=-1, keepdims=True)
+  directions = rng.normal(size=(n, 3)) * 0.3 - origins
+  directions /= np.linalg.norm(directions, axis=-1, keepdims=True)
+  ones = np.ones((n, 1))
+  f = lambda a: np.asarray(a, np.float32)
+  rays = Rays(origins=f(origins), directions=f(directions), viewdirs=f(directions),
+              radii=f(ones * 0.002), near=f(ones * 2), far=f(ones * 6), lossmult=f(ones))
+  return Batch(rays=rays, rgb=f(0.5 + 0.3 * directions))
+
+
+def _create_state(model, config, batch):
+  """create_train_state under jit (eager init is slow on CPU); same result."""
+  example = jax.tree_util.tree_map(lambda a: a[:4], batch.rays)
+  return jax.jit(lambda rays: train_utils.create_train_state(model, config, rays))(example)
+
+
+@pytest.fixture(scope='module')
+def setup():
+  config = _config()
+  model = _model()
+  batch = _batch()
+  state = _create_state(model, config, batch)
+  step = jax.jit(train_utils.make_train_step(model, config))
+  return dict(config=config, model=model, batch=batch, state=state, step=step)
+
+
+def _leaves(tree):
+  return [np.asarray(a) for a in jax.tree_util.tree_leaves(tree)]
+
+
+def _trees_equal(a, b):
+  la, lb = _leaves(a), _leaves(b)
+  return len(la) == len(lb) and all(np.array_equal(x, y, equal_nan=True) for x, y in zip(la, lb))
+
+
+def test_fresh_state(setup):
+  state = setup['state']
+  assert int(state.step) == 0 and int(state.skipped_updates) == 0
+  assert all(np.all(np.isfinite(a)) for a in _leaves(state.params))
+
+
+def test_loss_falls_on_a_tiny_problem(setup):
+  state, step, batch = setup['state'], setup['step'], setup['batch']
+  losses = []
+  for _ in range(40):
+    state, stats = step(state, batch)
+    losses.append(float(stats['loss']))
+  assert all(np.isfinite(losses))
+  assert np.mean(losses[-5:]) < 0.5 * losses[0], losses
+  assert int(state.step) == 40 and int(state.skipped_updates) == 0
+  # the logged PSNR is the per-channel one
+  mse = float(stats['mse_level1'])
+  assert float(stats['psnr_level1']) == pytest.approx(-10 * np.log10(mse), rel=1e-5)
+
+
+def test_first_update_uses_the_schedule_at_step_1(setup):
+  config, state, step, batch = setup['config'], setup['state'], setup['step'], setup['batch']
+  new_state, stats = step(state, batch)
+  assert int(new_state.step) == 1
+  lr1 = ref.learning_rate(1, config.lr_init, config.lr_final, config.max_steps,
+                          config.lr_delay_steps, config.lr_delay_mult)
+  lr0 = ref.learning_rate(0, config.lr_init, config.lr_final, config.max_steps,
+                          config.lr_delay_steps, config.lr_delay_mult)
+  assert abs(lr1 / lr0 - 1) > 0.5  # the two steps are distinguishable
+  assert float(stats['learning_rate']) == pytest.approx(lr1, rel=1e-5)
+  # Independently of the logged value: Adam's first step is g / (|g| + eps) per entry, so every
+  # parameter with a non-negligible gradient moves by lr(1) (bias-corrected moments).
+  old = np.concatenate([a.ravel() for a in _leaves(state.params)]).astype(np.float64)
+  new = np.concatenate([a.ravel() for a in _leaves(new_state.params)]).astype(np.float64)
+  moved = np.abs(new - old)
+  assert moved.max() <= lr1 * (1 + 1e-3)
+  # (entries whose gradient is masked to ~1e-8 by the frequency mask move by less)
+  clearly_moved = moved > 0.5 * lr1
+  assert clearly_moved.sum() > 1000
+  near_lr = np.abs(moved[clearly_moved] / lr1 - 1) < 1e-2
+  assert near_lr.mean() > 0.9, near_lr.mean()
+  # the step counter advances once per call
+  newer, _ = step(new_state, batch)
+  assert int(newer.step) == 2
+
+
+def test_clipping_stats_of_a_real_step(setup):
+  config = setup['config']
+  _, stats = setup['step'](setup['state'], setup['batch'])
+  assert float(stats['grad_norm_clipped']) <= config.grad_max_norm * (1 + 2e-6)
+  assert float(stats['grad_norm_value_clipped']) <= float(stats['grad_norm']) * (1 + 1e-6)
+  assert float(stats['grad_finite']) == 1.0
+
+
+def _random_tree(seed, scale):
+  rng = np.random.default_rng(seed)
+  f = lambda shape: jnp.asarray(rng.normal(size=shape) * scale, jnp.float32)
+  return {'dense': {'kernel': f((20, 10)), 'bias': f((10,))}, 'head': [f((10, 3)), f((3,))]}
+
+
+def _np_clip(tree, max_val, max_norm, order='value_then_norm'):
+  leaves = [np.asarray(a, np.float64) for a in jax.tree_util.tree_leaves(tree)]
+
+  def by_value(ls):
+    return [np.clip(a, -max_val, max_val) for a in ls] if max_val > 0 else ls
+
+  def by_norm(ls):
+    if max_norm <= 0:
+      return ls
+    norm = np.sqrt(sum(np.sum(a**2) for a in ls))
+    return [a * (max_norm / norm) for a in ls] if norm > max_norm else ls
+
+  if order == 'value_then_norm':
+    value = by_value(leaves)
+    return by_norm(value), value
+  out = by_value(by_norm(leaves))
+  return out, None
+
+
+@pytest.mark.parametrize('seed,scale,max_val,max_norm', [
+    (0, 0.2, 0.1, 0.1),  # both clips active
+    (1, 0.01, 0.1, 0.1),  # value clip inactive, norm clip active
+    (2, 1e-4, 0.1, 0.1),  # neither active
+    (3, 0.5, 0.1, 0.0),  # norm clip disabled
+    (4, 0.5, 0.0, 0.1),  # value clip disabled
+    (5, 3.0, 0.05, 1.0),  # value clip brings the norm under the bound
+])
+def test_clip_gradients_bounds_and_order(seed, scale, max_val, max_norm):
+  tree = _random_tree(seed, scale)
+  config = _config(grad_max_val=max_val, grad_max_norm=max_norm)
+  clipped, value_clipped = jax.jit(lambda t: train_utils._clip_gradients(t, config))(tree)
+  expected, expected_value = _np_clip(tree, max_val, max_norm)
+  for got, want in zip(_leaves(clipped), expected):
+    np.testing.assert_allclose(got, want, rtol=2e-6, atol=1e-12)
+  for got, want in zip(_leaves(value_clipped), expected_value):
+    np.testing.assert_allclose(got, want, rtol=1e-7, atol=0)
+  if max_val > 0:  # exact bound
+    assert max(np.abs(a).max() for a in _leaves(value_clipped)) <= np.float32(max_val)
+    assert max(np.abs(a).max() for a in _leaves(clipped)) <= np.float32(max_val)
+  if max_norm > 0:
+    norm = np.sqrt(sum(np.sum(a.astype(np.float64)**2) for a in _leaves(clipped)))
+    # Bounded up to float32 rounding of g * (max_norm / |g|): measured <= 6.7e-7 relative above
+    # (over 200 random trees); the same holds for optax.clip_by_global_norm in the release.
+    assert norm <= max_norm * (1 + 2e-6)
+
+
+def test_clip_order_is_value_then_norm():
+  """A tree where the order matters: one huge entry and many small ones."""
+  tree = {'a': jnp.concatenate([jnp.float32([50.0]), jnp.full((99,), 0.02, jnp.float32)])}
+  config = _config(grad_max_val=0.1, grad_max_norm=0.1)
+  clipped, _ = train_utils._clip_gradients(tree, config)
+  value_first, _ = _np_clip(tree, 0.1, 0.1, 'value_then_norm')
+  norm_first, _ = _np_clip(tree, 0.1, 0.1, 'norm_then_value')
+  got = np.asarray(clipped['a'])
+  np.testing.assert_allclose(got, value_first[0], rtol=2e-6)
+  assert not np.allclose(got, norm_first[0], rtol=1e-2)
+
+
+def _nan_batches(batch):
+  nan_rgb = batch.rgb.copy()
+  nan_rgb[7, 1] = np.nan
+  nan_origins = batch.rays.origins.copy()
+  nan_origins[3, 0] = np.nan
+  return {'nan_target': Batch(rays=batch.rays, rgb=nan_rgb),
+          'nan_ray': Batch(rays=dataclasses.replace(batch.rays, origins=nan_origins),
+                           rgb=batch.rgb)}
+
+
+@pytest.mark.parametrize('kind', ['nan_target', 'nan_ray'])
+def test_nan_gradient_is_skipped(setup, kind):
+  state, step = setup['state'], setup['step']
+  bad = _nan_batches(setup['batch'])[kind]
+  new_state, stats = step(state, bad)
+  assert float(stats['grad_finite']) == 0.0
+  assert _trees_equal(new_state.params, state.params)
+  assert _trees_equal(new_state.opt_state, state.opt_state)
+  assert int(new_state.skipped_updates) == int(state.skipped_updates) + 1
+  assert int(new_state.step) == int(state.step) + 1  # the schedule still advances
+  # a good batch afterwards trains normally and keeps the count
+  after, stats = step(new_state, setup['batch'])
+  assert float(stats['grad_finite']) == 1.0
+  assert int(after.skipped_updates) == 1 and int(after.step) == int(state.step) + 2
+  assert not _trees_equal(after.params, state.params)
+  assert all(np.all(np.isfinite(a)) for a in _leaves(after.params))
+
+
+def test_nan_gradient_poisons_params_without_the_check():
+  """skip_nonfinite_updates=False is the release: one NaN makes every parameter NaN."""
+  config = _config(skip_nonfinite_updates=False)
+  # the smallest graph that still trains (a much faster compile)
+  model = models.MipNerfModel(num_levels=1, num_samples=2, use_viewdirs=False, max_deg_point=4,
+                              mlp=models.MLP(net_depth=1, net_width=8))
+  batch = _batch(seed=1, n=16)
+  state = _create_state(model, config, batch)
+  step = jax.jit(train_utils.make_train_step(model, config))
+  good, stats = step(state, batch)
+  assert float(stats['grad_finite']) == 1.0
+  assert all(np.all(np.isfinite(a)) for a in _leaves(good.params))
+  bad_batch = _nan_batches(batch)['nan_target']
+  poisoned, stats = step(good, bad_batch)
+  assert float(stats['grad_finite']) == 0.0
+  assert int(poisoned.skipped_updates) == 0
+  assert all(np.all(np.isnan(a)) for a in _leaves(poisoned.params))
+
+
+def test_frequency_masks_follow_the_config():
+  model = _model()
+  p_ids, v_ids = models.point_and_view_band_ids(model)
+  config = _config(max_steps=100, freq_reg_end_ratio=0.5)
+  pm, vm = train_utils.frequency_masks(config, model, 10)
+  np.testing.assert_allclose(np.asarray(pm), ref.paper_mask(10, 50, p_ids), atol=1e-6)
+  np.testing.assert_allclose(np.asarray(vm), ref.paper_mask(10, 50, v_ids), atol=1e-6)
+  config = _config(max_steps=100, freq_reg_mode='release_jax', freq_reg_end_ratio=None,
+                   freq_reg_end_steps=30)
+  pm, _ = train_utils.frequency_masks(config, model, 10)
+  np.testing.assert_allclose(np.asarray(pm), ref.release_jax_mask(10, 30, 99), atol=1e-6)
+  pm, vm = train_utils.frequency_masks(_config(freq_reg=False), model, 1)
+  assert np.all(np.asarray(pm) == 1) and np.all(np.asarray(vm) == 1)
