@@ -1,12 +1,16 @@
-"""Dataset loading (Blender layout) and ray batching.
+"""Dataset loading (the `Views` container, shared file helpers, the Blender layout) and batching.
 
-Loaders only load: `load_blender` reads images, cameras and bounds into `Views`. Rays come from the
-shared camera model (`internal.camera.rays_from_camera`); `RayDataset`, `BatchSampler` and
-`Prefetcher` turn them into training batches, each with its own seeded random generator.
+Loaders only load: `load_blender` here, `internal.dtu.load_dtu` and `internal.llff.load_llff` read
+images, cameras and bounds into `Views`. Rays come from the shared camera model through
+`image_rays(views, i)`, the single entry point of training, evaluation and rendering (it picks the
+camera model of `Views.ray_kind`); `RayDataset`, `BatchSampler` and `Prefetcher` turn them into
+training batches, each with its own seeded random generator.
 
 Depth maps (when a scene folder has `{frame}_depth.npy` files, e.g. from `internal.synthetic`) are
 z-depth along the optical axis with 0 where there is no depth (background). Downsampling averages
-the valid (> 0) depths of each block; a block without any valid depth stays 0.
+the valid (> 0) depths of each block; a block without any valid depth stays 0. In `Views` a depth
+is the ray parameter t of the surface along the rays of `image_rays` (the z-depth for rays that
+start at the camera; DTU and LLFF loaders convert).
 
 Every problem with the files on disk raises `DatasetError`, with one line that names the file and
 the fix.
@@ -28,6 +32,11 @@ from internal import rays as rays_lib
 SPLITS_FILE = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))),
                            'configs', 'splits.json')
 BLENDER_SPLITS = ('train', 'val', 'test')
+# How `image_rays` turns a view into rays: 'pinhole' (origins at the camera), 'near_origin'
+# (pinhole, origins moved along the rays onto the plane z = 0: DTU) or 'ndc' (LLFF).
+RAY_KINDS = ('pinhole', 'near_origin', 'ndc')
+# The NDC near plane (world z = -NDC_NEAR of the re-centred frame), as in the release.
+NDC_NEAR = 1.0
 
 
 class DatasetError(ValueError):
@@ -40,14 +49,26 @@ class Views:
 
   Attributes:
     images: [N, H, W, 3] float32 RGB in [0, 1] (composited on the background colour).
-    c2w: [N, 4, 4] float32 camera-to-world matrices (OpenGL camera axes).
-    focal: focal length in pixels (already divided by the downsampling factor).
+    c2w: [N, 4, 4] float32 camera-to-world matrices (OpenGL camera axes) in the loader's frame.
+    focal: focal length in pixels (already divided by the downsampling factor); with `intrinsics`
+      the mean of their f_x and f_y (informative only: rays use `intrinsics`).
     h, w: image height and width in pixels.
-    near, far: ray bounds in z-depth.
+    near, far: ray bounds along the rays' directions (z-depth units; 0 and 1 in NDC).
     alphas: [N, H, W] float32 opacity, or None when the images have no alpha channel.
-    depths: [N, H, W] float32 z-depth (0 = none), or None when the folder has no depth files.
-    names: the frames' `file_path` entries, e.g. './train/r_26'.
-    ids: [N] int indices of the frames within their transforms file.
+    depths: [N, H, W] float32 ray parameter t of the surface along `image_rays` (z-depth for
+      Blender; 0 = none), or None when the folder has no depth files.
+    names: the frames' names: `file_path` entries (Blender, e.g. './train/r_26') or image files
+      relative to the data folder (DTU, LLFF).
+    ids: [N] int indices of the frames within their split file or scan (from 0).
+    masks: [N, H, W] bool object masks (DTU with a mask folder), or None.
+    intrinsics: [N, 3, 3] float32 per-view K (OpenCV form, continuous pixel coordinates, see
+      internal/camera.py), or None for a centred principal point and `focal`.
+    ray_kind: one of RAY_KINDS: how `image_rays` makes the rays.
+    transform: [4, 4] float64 similarity (s R | t) that maps points of the files' world frame to
+      the loader's frame (re-centring and scaling), or None for the identity; ray parameters stay
+      the same (a ray o + t d maps to T o + t (s R d)).
+    bounds: [N, 2] float32 per-view (near, far) scene depths in the loader's world units
+      (LLFF's poses_bounds, scaled), or None.
   """
   images: np.ndarray
   c2w: np.ndarray
@@ -60,13 +81,22 @@ class Views:
   depths: Optional[np.ndarray]
   names: Tuple[str, ...]
   ids: np.ndarray
+  masks: Optional[np.ndarray] = None
+  intrinsics: Optional[np.ndarray] = None
+  ray_kind: str = 'pinhole'
+  transform: Optional[np.ndarray] = None
+  bounds: Optional[np.ndarray] = None
+
+  def __post_init__(self):
+    if self.ray_kind not in RAY_KINDS:
+      raise ValueError(f'Views.ray_kind {self.ray_kind!r}; use one of {RAY_KINDS}')
 
   @property
   def num_images(self):
     return len(self.images)
 
 
-def _one_line(error):
+def one_line(error):
   """An exception's text on one line."""
   return ' '.join(str(error).split())
 
@@ -77,7 +107,7 @@ def load_splits(path=SPLITS_FILE):
     with open(path) as f:
       return json.load(f)
   except (OSError, ValueError) as e:
-    raise DatasetError(f'{path}: cannot read the view splits ({_one_line(e)}); restore '
+    raise DatasetError(f'{path}: cannot read the view splits ({one_line(e)}); restore '
                        'configs/splits.json or pass splits_file') from e
 
 
@@ -88,23 +118,35 @@ def evenly_spaced(num_frames, num):
   return np.round(np.linspace(0, num_frames - 1, num)).astype(int)
 
 
+def first_ids(ids, num_views, origin):
+  """The first `num_views` of `ids` (all for None) as a list; `origin` names where ids came from."""
+  ids = [int(i) for i in ids]
+  if num_views is None:
+    return ids
+  if not 1 <= num_views <= len(ids):
+    raise DatasetError(f'{origin}: asked for {num_views} train views but {len(ids)} train ids '
+                       f'are listed; use 1 <= num_train_views <= {len(ids)} or list more ids')
+  return ids[:num_views]
+
+
+def check_ids(ids, num_frames, source, what='train'):
+  """Raises DatasetError unless every id lies in range(num_frames) of `source`."""
+  bad = [i for i in ids if not 0 <= i < num_frames]
+  if bad:
+    raise DatasetError(f'{source}: {what} ids {bad} are out of range for its {num_frames} frames; '
+                       f'generate more views or choose other ids')
+
+
 def _train_ids(num_frames, num_views, train_ids, splits_file, source):
   """Frame ids of the train split: all, the given ids, or the first `num_views` few-shot ids."""
   if num_views is None and train_ids is None:
     return np.arange(num_frames)
   if train_ids is None:
-    ids, origin = list(load_splits(splits_file)['blender']['train_ids']), splits_file
+    ids, origin = load_splits(splits_file)['blender']['train_ids'], splits_file
   else:
-    ids, origin = list(train_ids), 'the train_ids argument'
-  if num_views is not None:
-    if not 1 <= num_views <= len(ids):
-      raise DatasetError(f'{origin}: asked for {num_views} train views but {len(ids)} train ids '
-                         f'are listed; use 1 <= num_train_views <= {len(ids)} or list more ids')
-    ids = ids[:num_views]
-  bad = [i for i in ids if not 0 <= i < num_frames]
-  if bad:
-    raise DatasetError(f'{source}: train ids {bad} are out of range for its {num_frames} frames; '
-                       'generate more train views or choose other ids')
+    ids, origin = train_ids, 'the train_ids argument'
+  ids = first_ids(ids, num_views, origin)
+  check_ids(ids, num_frames, source)
   return np.asarray(ids, dtype=int)
 
 
@@ -117,7 +159,7 @@ def _read_json(path):
     with open(path) as f:
       meta = json.load(f)
   except (OSError, ValueError) as e:
-    raise DatasetError(f'{path}: not valid JSON ({_one_line(e)}); regenerate the file') from e
+    raise DatasetError(f'{path}: not valid JSON ({one_line(e)}); regenerate the file') from e
   if not isinstance(meta, dict) or 'camera_angle_x' not in meta or not meta.get('frames'):
     raise DatasetError(f'{path}: needs "camera_angle_x" and a non-empty "frames" list; '
                        'regenerate the file')
@@ -129,7 +171,7 @@ def _check_pose(frame, source, k):
   try:
     matrix = np.asarray(frame['transform_matrix'], dtype=np.float64)
   except (KeyError, TypeError, ValueError) as e:
-    raise DatasetError(f'{source}: frame {k} has no numeric transform_matrix ({_one_line(e)}); '
+    raise DatasetError(f'{source}: frame {k} has no numeric transform_matrix ({one_line(e)}); '
                        'fix the frame') from e
   if matrix.shape == (3, 4):
     matrix = np.concatenate([matrix, [[0.0, 0.0, 0.0, 1.0]]], axis=0)
@@ -152,14 +194,14 @@ def _image_path(data_dir, frame, source, k):
   return path if os.path.splitext(path)[1] else path + '.png'
 
 
-def _read_image(path):
+def read_image(path):
   """An image file (read with pillow: 8-bit RGB or RGBA PNG) as float32 [H, W, 3 or 4] in [0, 1]."""
   if not os.path.isfile(path):
     raise DatasetError(f'{path}: image missing; restore it or remove its frame from the json')
   try:
     image = iio.imread(path, plugin='pillow')
   except Exception as e:  # imageio raises many types for corrupt files.
-    raise DatasetError(f'{path}: cannot read image ({_one_line(e)}); re-export or regenerate '
+    raise DatasetError(f'{path}: cannot read image ({one_line(e)}); re-export or regenerate '
                        'it') from e
   if image.ndim != 3 or image.shape[-1] not in (3, 4):
     raise DatasetError(f'{path}: image of shape {image.shape}; expected RGB or RGBA')
@@ -168,19 +210,20 @@ def _read_image(path):
   return image.astype(np.float32) / np.iinfo(image.dtype).max
 
 
-def _read_depth(path, shape):
+def read_depth(path, shape):
   """A depth file as float32 [H, W], checked against the image shape [H, W]."""
   try:
     depth = np.load(path).astype(np.float32)
   except Exception as e:  # np.load raises many types for corrupt files.
-    raise DatasetError(f'{path}: cannot read depth ({_one_line(e)}); regenerate it') from e
+    raise DatasetError(f'{path}: cannot read depth ({one_line(e)}); regenerate it') from e
   if depth.shape != tuple(shape):
     raise DatasetError(f'{path}: depth of shape {depth.shape} but its image is {tuple(shape)}; '
                        'regenerate it')
   return depth
 
 
-def _depth_path(image_path):
+def depth_path(image_path):
+  """The depth file beside an image: its path without extension plus '_depth.npy'."""
   return os.path.splitext(image_path)[0] + '_depth.npy'
 
 
@@ -190,20 +233,20 @@ def _read_frames(data_dir, frames, source):
   for k, frame in frames:
     poses.append(_check_pose(frame, source, k))
     path = _image_path(data_dir, frame, source, k)
-    image = _read_image(path)
+    image = read_image(path)
     if images and image.shape != images[0].shape:
       raise DatasetError(f'{path}: image is {image.shape} but {paths[0]} is {images[0].shape}; '
                          'all frames of a split must have one size and channel count')
     images.append(image)
     paths.append(path)
-  has_depth = [os.path.isfile(_depth_path(p)) for p in paths]
+  has_depth = [os.path.isfile(depth_path(p)) for p in paths]
   depths = None
   if any(has_depth):
     if not all(has_depth):
-      missing = _depth_path(paths[has_depth.index(False)])
+      missing = depth_path(paths[has_depth.index(False)])
       raise DatasetError(f'{missing}: depth missing while other frames have one; regenerate '
                          'the scene or delete all depth files')
-    depths = np.stack([_read_depth(_depth_path(p), images[0].shape[:2]) for p in paths])
+    depths = np.stack([read_depth(depth_path(p), images[0].shape[:2]) for p in paths])
   return np.stack(images), np.stack(poses), depths, paths[0]
 
 
@@ -231,7 +274,7 @@ def downsample_depth(depths, factor):
     return np.where(count > 0, total / count, 0.0).astype(np.float32)
 
 
-def _check_factor(factor, shape, path):
+def check_factor(factor, shape, path):
   """Raises DatasetError unless the integer `factor` divides both image sides."""
   if not isinstance(factor, (int, np.integer)) or factor < 1:
     raise DatasetError(f'{path}: factor {factor!r} must be a positive integer')
@@ -283,7 +326,7 @@ def load_blender(data_dir, split, factor=1, white_background=True, num_train_vie
   ids = _select_ids(split, len(frames), source, num_train_views, train_ids, num_test_views,
                     splits_file)
   images, poses, depths, first = _read_frames(data_dir, [(k, frames[k]) for k in ids], source)
-  _check_factor(factor, images.shape[1:3], first)
+  check_factor(factor, images.shape[1:3], first)
   alphas = images[..., 3] if images.shape[-1] == 4 else None
   rgb = composite(images, white_background) if alphas is not None else images
   h, w = images.shape[1] // factor, images.shape[2] // factor
@@ -299,9 +342,22 @@ def load_blender(data_dir, split, factor=1, white_background=True, num_train_vie
 
 
 def image_rays(views, i):
-  """Rays [H, W, ...] through every pixel of view i (for evaluation and rendering)."""
-  return camera.rays_from_camera(views.c2w[i], views.h, views.w, views.focal, views.near,
-                                 views.far)
+  """Rays [H, W, ...] through every pixel of view i, per `views.ray_kind` (train, eval, render).
+
+  'pinhole': `camera.rays_from_camera` (or `camera.rays_from_intrinsics` with per-view K);
+  'near_origin': the same with origins moved onto the plane z = 0 (DTU); 'ndc': `camera.ndc_rays`
+  with near plane NDC_NEAR (LLFF; near 0, far 1).
+  """
+  c2w = views.c2w[i]
+  if views.ray_kind == 'ndc':
+    return camera.ndc_rays(c2w, views.h, views.w, views.focal, near=NDC_NEAR)
+  if views.intrinsics is None and views.ray_kind == 'pinhole':
+    return camera.rays_from_camera(c2w, views.h, views.w, views.focal, views.near, views.far)
+  k = camera.intrinsics(views.focal, views.h, views.w) if views.intrinsics is None else (
+      views.intrinsics[i])
+  plane = 0.0 if views.ray_kind == 'near_origin' else None
+  return camera.rays_from_intrinsics(c2w, k, views.h, views.w, views.near, views.far,
+                                     origin_plane_z=plane)
 
 
 @dataclasses.dataclass(frozen=True)

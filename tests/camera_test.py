@@ -129,3 +129,54 @@ def test_look_at_builds_an_opengl_camera():
 def test_look_at_rejects_view_parallel_to_up():
   with pytest.raises(ValueError, match='parallel'):
     camera.look_at([0.0, 0.0, 4.0], [0.0, 0.0, 0.0])
+
+
+def test_general_intrinsics_reduce_to_the_centred_camera():
+  h, w, focal = 5, 7, 3.5
+  np.testing.assert_allclose(camera.pixel_directions_k(camera.intrinsics(focal, h, w), h, w),
+                             camera.pixel_directions(h, w, focal), atol=1e-12)
+  c2w = _random_pose(4)
+  a = camera.rays_from_camera(c2w, h, w, focal, 2.0, 6.0)
+  b = camera.rays_from_intrinsics(c2w, camera.intrinsics(focal, h, w), h, w, 2.0, 6.0)
+  for x, y in zip((a.origins, a.directions, a.viewdirs, a.radii, a.near, a.far),
+                  (b.origins, b.directions, b.viewdirs, b.radii, b.near, b.far)):
+    np.testing.assert_allclose(x, y, rtol=1e-6, atol=1e-6)
+  with pytest.raises(ValueError, match='last row'):
+    camera.pixel_directions_k(np.ones((3, 3)), h, w)
+
+
+def test_off_centre_intrinsics_project_back_to_the_pixel_centres():
+  k = np.array([[40.0, 0.3, 21.0], [0.0, 38.0, 13.0], [0.0, 0.0, 1.0]])
+  dirs = camera.pixel_directions_k(k, 6, 9)
+  np.testing.assert_array_equal(dirs[..., 2], -1.0)
+  pixels = (dirs * [1.0, -1.0, -1.0]) @ k.T
+  i, j = np.meshgrid(np.arange(6), np.arange(9), indexing='ij')
+  np.testing.assert_allclose(pixels[..., :2], np.stack([j + 0.5, i + 0.5], -1), atol=1e-12)
+
+
+def test_shift_origins_moves_along_the_ray_onto_the_plane():
+  rng = np.random.default_rng(0)
+  origins, directions = rng.normal(size=(20, 3)), rng.normal(size=(20, 3))
+  shifted, t = camera.shift_origins(origins, directions, 0.25)
+  np.testing.assert_allclose(shifted[:, 2], 0.25, atol=1e-12)
+  np.testing.assert_allclose(shifted, origins + t[:, None] * directions, atol=1e-12)
+  rays = camera.rays_from_intrinsics(_random_pose(5), camera.intrinsics(4.0, 3, 4), 3, 4, 0.5,
+                                     3.5, origin_plane_z=0.0)
+  np.testing.assert_allclose(rays.origins[..., 2], 0.0, atol=1e-5)
+  parallel, _ = camera.shift_origins(origins[:1], [[1.0, 0.0, 0.0]], 0.0)
+  assert np.all(np.isfinite(parallel))
+
+
+def test_average_pose_and_similarity_transforms():
+  poses = np.stack([_random_pose(s) for s in range(6)])
+  average = camera.average_pose(poses)
+  np.testing.assert_allclose(average[:3, :3].T @ average[:3, :3], np.eye(3), atol=1e-12)
+  assert np.linalg.det(average[:3, :3]) == pytest.approx(1.0)
+  np.testing.assert_allclose(average[:3, 3], poses[:, :3, 3].mean(0))
+  similarity = np.diag([2.0, 2.0, 2.0, 1.0]) @ np.linalg.inv(average)
+  moved = camera.transform_poses(similarity, poses)
+  np.testing.assert_allclose(camera.average_pose(moved), np.eye(4), atol=1e-12)
+  np.testing.assert_allclose(moved[:, :3, :3] @ [0.0, 0.0, 1.0], (
+      np.linalg.inv(average)[:3, :3] @ poses[:, :3, 2].T).T, atol=1e-12)
+  distances = np.linalg.norm(poses[0, :3, 3] - poses[1, :3, 3])
+  assert np.linalg.norm(moved[0, :3, 3] - moved[1, :3, 3]) == pytest.approx(2 * distances)

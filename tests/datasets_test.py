@@ -1,4 +1,5 @@
 """Tests of internal/datasets.py on tiny generated Blender-layout scenes."""
+import dataclasses
 import json
 import os
 import shutil
@@ -55,6 +56,15 @@ def test_views_fields(blender_dir):
   assert (views.h, views.w, views.near, views.far) == (32, 32, 2.0, 6.0)
   assert views.focal == pytest.approx(camera.focal_from_fov(0.6911112070083618, 32))
   assert views.names == ('./val/r_0', './val/r_1')
+
+
+def test_views_defaults_leave_blender_as_it_was(blender_dir):
+  views = datasets.load_blender(blender_dir, 'val')
+  assert views.ray_kind == 'pinhole'
+  assert views.masks is None and views.intrinsics is None and views.transform is None
+  assert views.bounds is None
+  with pytest.raises(ValueError, match='ray_kind'):
+    dataclasses.replace(views, ray_kind='fisheye')
 
 
 @pytest.mark.parametrize('num_views', [3, 9])

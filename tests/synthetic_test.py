@@ -273,3 +273,102 @@ def test_command_line_prints_one_line_per_split(tmp_path, capsys):
   lines = capsys.readouterr().out.strip().splitlines()
   assert [line.split(':')[0] for line in lines] == ['train', 'val', 'test']
   assert (tmp_path / 'train' / 'r_1.png').exists()
+
+
+def test_grid_poses_are_a_serpentine_over_the_patch():
+  rig = scenes.get_scene('table').rig
+  poses = rig.grid_poses(3, 4)
+  assert poses.shape == (12, 4, 4)
+  positions = poses[:, :3, 3]
+  np.testing.assert_allclose(np.linalg.norm(positions, axis=-1), rig.radius)
+  elevations = np.degrees(np.arcsin(positions[:, 2] / rig.radius))
+  np.testing.assert_allclose(elevations, np.repeat(np.linspace(*rig.elevation_deg, 3), 4))
+  azimuths = np.degrees(np.arctan2(positions[:, 1], positions[:, 0]))
+  row = np.linspace(*rig.azimuth_deg, 4)
+  np.testing.assert_allclose(azimuths, np.concatenate([row, row[::-1], row]), atol=1e-9)
+
+
+@pytest.fixture(scope='module')
+def dtu_written(tmp_path_factory):
+  out = str(tmp_path_factory.mktemp('dtu'))
+  summaries = writers.write_scene(scenes.get_scene('table'), out, 32, fmt='dtu', scan=40)
+  return out, summaries
+
+
+def test_dtu_writer_layout(dtu_written):
+  out, summaries = dtu_written
+  scan_dir = os.path.join(out, 'Rectified', 'scan40')
+  assert [(s.split, s.num_views, s.path) for s in summaries] == [('scan40', 49, scan_dir)]
+  assert sorted(os.listdir(os.path.join(out, 'Calibration', 'cal18')))[-1] == 'pos_049.txt'
+  intrinsics = writers.dtu_intrinsics(scenes.get_scene('table'), 24, 32)
+  poses = writers.dtu_poses(scenes.get_scene('table').rig, 49)
+  for view_id in (0, 24, 48):
+    i = view_id + 1
+    image = iio.imread(os.path.join(scan_dir, f'rect_{i:03d}_3_r5000.png'))
+    depth = np.load(os.path.join(scan_dir, f'rect_{i:03d}_depth.npy'))
+    mask = iio.imread(os.path.join(out, 'idrmasks', 'scan40', 'mask', f'{view_id:03d}.png'))
+    assert image.shape == (24, 32, 3) and image.dtype == np.uint8
+    assert depth.shape == (24, 32) and depth.dtype == np.float32
+    assert mask.shape == (24, 32, 3) and set(np.unique(mask)) == {0, 255}
+    assert np.all(depth[mask[..., 0] == 255] > 0)  # objects are hits ...
+    assert np.any((depth > 0) & (mask[..., 0] == 0))  # ... and so is the table, not in the mask
+    projection = np.loadtxt(os.path.join(out, 'Calibration', 'cal18', f'pos_{i:03d}.txt'))
+    assert projection.shape == (3, 4)
+    k, rotation, t = camera.decompose_projection(projection)
+    np.testing.assert_allclose(k, intrinsics, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(camera.c2w_from_extrinsics(rotation, t), poses[view_id],
+                               atol=1e-12)
+  with open(os.path.join(out, 'synthetic.json')) as f:
+    meta = json.load(f)
+  assert (meta['format'], meta['scan'], meta['height']) == ('dtu', 40, 24)
+
+
+def test_llff_writer_layout(tmp_path):
+  summaries = writers.write_scene(scenes.get_scene('forward'), str(tmp_path), 32, fmt='llff',
+                                  num_views=5, factors=(2, 4))
+  assert [(s.split, s.num_views) for s in summaries] == [('images', 5), ('images_2', 5),
+                                                         ('images_4', 5)]
+  table = np.load(tmp_path / 'poses_bounds.npy')
+  assert table.shape == (5, 17)
+  poses = scenes.get_scene('forward').rig.random_poses(5, seed=[0, 0])
+  matrix = table[2, :15].reshape(3, 5)
+  np.testing.assert_allclose(matrix[:, 0], -poses[2, :3, 1])  # down
+  np.testing.assert_allclose(matrix[:, 1], poses[2, :3, 0])  # right
+  np.testing.assert_allclose(matrix[:, 2:4], poses[2, :3, 2:4])  # back, position
+  np.testing.assert_allclose(matrix[:, 4], [24, 32, camera.focal_from_fov(1.0, 32)])
+  for folder, shape in (('images', (24, 32)), ('images_2', (12, 16)), ('images_4', (6, 8))):
+    names = sorted(os.listdir(tmp_path / folder))
+    assert names[:2] == ['image000.png', 'image000_depth.npy'] and len(names) == 10
+    assert iio.imread(tmp_path / folder / 'image004.png').shape == shape + (3,)
+    assert np.load(tmp_path / folder / 'image004_depth.npy').shape == shape
+  depth = np.load(tmp_path / 'images' / 'image003_depth.npy')
+  np.testing.assert_allclose(table[3, 15:], [depth[depth > 0].min(), depth.max()], rtol=1e-6)
+  full = iio.imread(tmp_path / 'images' / 'image001.png').astype(np.float64)
+  quarter = iio.imread(tmp_path / 'images_4' / 'image001.png').astype(np.float64)
+  assert np.abs(quarter - full.reshape(6, 4, 8, 4, 3).mean(axis=(1, 3))).max() <= 1.0
+
+
+def test_dtu_and_llff_writers_reject_unsuitable_inputs(tmp_path):
+  with pytest.raises(ValueError, match='HemisphereRig'):
+    writers.write_scene(scenes.get_scene('forward'), str(tmp_path), 16, fmt='dtu')
+  with pytest.raises(ValueError, match='ForwardRig'):
+    writers.write_scene(scenes.get_scene('table'), str(tmp_path), 16, fmt='llff')
+  with pytest.raises(ValueError, match='divisible by 4'):
+    writers.write_scene(scenes.get_scene('table'), str(tmp_path), 18, fmt='dtu')
+  with pytest.raises(ValueError, match='divisible by 8'):
+    writers.write_scene(scenes.get_scene('forward'), str(tmp_path), 20, fmt='llff')
+  # Cameras close together: scaled to a unit spread, the object moves far beyond far = 3.5.
+  narrow = dataclasses.replace(scenes.get_scene('table'), rig=dataclasses.replace(
+      scenes.get_scene('table').rig, elevation_deg=(40.0, 45.0), azimuth_deg=(-95.0, -85.0)))
+  with pytest.raises(ValueError, match='normalization'):
+    writers.write_scene(narrow, str(tmp_path), 16, fmt='dtu', num_views=4)
+
+
+@pytest.mark.parametrize('fmt, expected', [('dtu', ['scan8']), ('llff', ['images', 'images_4'])])
+def test_command_line_writes_dtu_and_llff(tmp_path, capsys, fmt, expected):
+  args = ['--out', str(tmp_path), '--format', fmt, '--res', '16', '--num-views', '9']
+  cli.main(args + (['--factors', '4'] if fmt == 'llff' else []))
+  lines = capsys.readouterr().out.strip().splitlines()
+  assert [line.split(':')[0] for line in lines] == expected
+  with open(tmp_path / 'synthetic.json') as f:
+    assert json.load(f)['scene'] == {'dtu': 'table', 'llff': 'forward'}[fmt]

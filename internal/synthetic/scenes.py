@@ -283,6 +283,15 @@ class HemisphereRig:
     azimuths = np.radians(rng.uniform(*self.azimuth_deg, num))
     return np.stack([self._pose(a, e) for a, e in zip(azimuths, elevations)]).reshape(num, 4, 4)
 
+  def grid_poses(self, rows, cols):
+    """[rows * cols, 4, 4] poses on an evenly spaced elevation x azimuth grid over the rig's patch,
+    row after row from the lowest elevation, alternating the azimuth direction (a serpentine path,
+    like the robot arm of DTU)."""
+    elevations = np.radians(np.linspace(*self.elevation_deg, rows))
+    azimuths = np.radians(np.linspace(*self.azimuth_deg, cols))
+    return np.stack([self._pose(a, e) for r, e in enumerate(elevations)
+                     for a in (azimuths if r % 2 == 0 else azimuths[::-1])])
+
   def path_poses(self, num):
     """[num, 4, 4] poses evenly spaced in azimuth at `test_elevation_deg` (a turntable path)."""
     lo, hi = np.radians(self.azimuth_deg)

@@ -1,8 +1,8 @@
 """Writers that store rendered procedural scenes in the layouts the dataset loaders read.
 
-Each writer has the signature `writer(scene, out_dir, res, seed=0, **view_counts) -> [SplitSummary]`
-and is registered in `WRITERS` under its format name (DTU- and LLFF-layout writers can be added the
-same way).
+Each writer has the signature `writer(scene, out_dir, res, seed=0, **options) -> [SplitSummary]`
+and is registered in `WRITERS` under its format name ('blender', 'dtu', 'llff'); `res` is the image
+width (and height for Blender; DTU and LLFF default to a 3:4 height like the real sets).
 
 Blender layout (what `internal.datasets.load_blender` reads):
   transforms_{train,val,test}.json   camera_angle_x and frames [{file_path, transform_matrix}],
@@ -11,6 +11,28 @@ Blender layout (what `internal.datasets.load_blender` reads):
                                      a transparent background
   {split}/r_{i}_depth.npy            float32 [res, res] z-depth, 0 where the background is seen
   synthetic.json                     how the scene was made (scene, resolution, seed, conventions)
+
+DTU layout (what `internal.dtu.load_dtu` reads with data_dir = OUT/Rectified; `write_dtu`):
+  Rectified/scan{N}/rect_{i:03d}_3_r5000.png   8-bit RGB, i = view id + 1 (`_r7000` from i = 50)
+  Rectified/scan{N}/rect_{i:03d}_depth.npy     float32 z-depth, 0 where the background is seen
+  Calibration/cal18/pos_{i:03d}.txt            P = K [R | t] as 3 rows of 4 numbers (OpenCV axes,
+                                               K in continuous pixel coordinates, see camera.py)
+  idrmasks/scan{N}/{id:03d}.png                8-bit RGB object masks (255 = object, not the
+                                               table), id from 0; in scan{N}/mask/ for scans 40,
+                                               55, 63, 110, 114
+  synthetic.json
+  Cameras sit on a serpentine elevation x azimuth grid over the scene's HemisphereRig patch (49 =
+  7 x 7 for DTU); the writer checks that every hit lies in the loader's near..far after its
+  re-centring and scaling.
+
+LLFF layout (what `internal.llff.load_llff` reads; `write_llff`):
+  poses_bounds.npy                   float64 [N, 17]: per view the 3x5 matrix [down, right, back,
+                                     position, (h, w, focal)] (row-major) and (near, far), the
+                                     true z-depth range of the view's hits
+  images/image{k:03d}.png            8-bit RGB at full resolution, plus image{k:03d}_depth.npy
+  images_{f}/image{k:03d}.png        block-mean downsampled by f, depth as the mean of the valid
+                                     depths of each block
+  synthetic.json
 """
 import dataclasses
 import json
@@ -20,6 +42,8 @@ import imageio.v3 as iio
 import numpy as np
 
 from internal import camera
+from internal import datasets
+from internal import dtu
 from internal.synthetic import raycast
 from internal.synthetic import scenes
 
@@ -93,17 +117,158 @@ def write_blender(scene, out_dir, res, seed=0, num_train=100, num_val=4, num_tes
   return summaries
 
 
-def _write_metadata(scene, out_dir, res, seed, fmt):
+def _write_metadata(scene, out_dir, res, seed, fmt, **extra):
   """Writes synthetic.json: how the scene was generated and the stored conventions."""
   meta = {'scene': scene.name, 'format': fmt, 'resolution': res, 'seed': seed,
           'near': scene.rig.near, 'far': scene.rig.far, 'depth': DEPTH_CONVENTION,
-          'effects': dataclasses.asdict(scene.effects)}
+          'effects': dataclasses.asdict(scene.effects), **extra}
   with open(os.path.join(out_dir, 'synthetic.json'), 'w') as f:
     json.dump(meta, f, indent=2)
 
 
+def _check_rig(scene, rig_type, fmt):
+  if not isinstance(scene.rig, rig_type):
+    raise ValueError(f'scene {scene.name!r} has a {type(scene.rig).__name__}; the {fmt} layout '
+                     f'needs a {rig_type.__name__}')
+
+
+def _image_size(res, height, factors):
+  """(h, w): w = res, h = height or 3/4 of res; ValueError unless every factor divides both."""
+  h = res * 3 // 4 if height is None else height
+  for factor in factors:
+    if h % factor or res % factor:
+      raise ValueError(f'image size {h}x{res} is not divisible by {factor}; pick a res (and '
+                       'height) divisible by every downsampling factor')
+  return h, res
+
+
+# DTU.
+
+# Principal point as a fraction of the image size: off centre, like DTU's (about 0.514, 0.516).
+DTU_PRINCIPAL_POINT = (0.515, 0.515)
+
+
+def dtu_intrinsics(scene, h, w):
+  """K [3, 3] of the synthetic DTU cameras (square pixels, off-centre principal point)."""
+  focal = camera.focal_from_fov(scene.rig.camera_angle_x, w)
+  cx, cy = DTU_PRINCIPAL_POINT
+  return np.array([[focal, 0.0, cx * w], [0.0, focal, cy * h], [0.0, 0.0, 1.0]])
+
+
+def dtu_poses(rig, num_views):
+  """[num_views, 4, 4] poses: the first num_views of a near-square serpentine grid over the rig."""
+  rows = int(np.ceil(np.sqrt(num_views)))
+  return rig.grid_poses(rows, int(np.ceil(num_views / rows)))[:num_views]
+
+
+def _check_dtu_depths(result, c2w, intrinsics, h, w, transform, name):
+  """Raises ValueError if a hit leaves dtu.NEAR..dtu.FAR along the loader's near_origin rays."""
+  hit = result.depth > 0
+  if not hit.any():
+    return
+  origins, directions = camera.world_rays_k(camera.transform_poses(transform, c2w[None])[0],
+                                            intrinsics, h, w)
+  _, start = camera.shift_origins(origins, directions, 0.0)
+  t = (np.cbrt(np.linalg.det(transform[:3, :3])) * result.depth - start)[hit]
+  if t.min() < dtu.NEAR or t.max() > dtu.FAR:
+    raise ValueError(f'{name}: depth range [{t.min():.3f}, {t.max():.3f}] after the DTU loader\'s '
+                     f'normalization leaves [{dtu.NEAR}, {dtu.FAR}]; move the content or cameras')
+
+
+def _write_dtu_view(scene, c2w, intrinsics, h, w, transform, paths):
+  """Renders one DTU view; writes image, depth, mask and projection matrix to `paths` (4 files)."""
+  origins, directions = camera.world_rays_k(c2w, intrinsics, h, w)
+  result = raycast.render(scene, origins, directions)
+  _check_dtu_depths(result, c2w, intrinsics, h, w, transform, paths[0])
+  image_path, depth_path, mask_path, calibration_path = paths
+  iio.imwrite(image_path, _to_uint8(result.rgb))
+  np.save(depth_path, result.depth.astype(np.float32))
+  mask = np.where(result.object_mask, 255, 0).astype(np.uint8)
+  iio.imwrite(mask_path, np.repeat(mask[..., None], 3, axis=-1))
+  np.savetxt(calibration_path, camera.projection_matrix(intrinsics, c2w), fmt='%.17g')
+
+
+def write_dtu(scene, out_dir, res, seed=0, scan=8, num_views=dtu.NUM_VIEWS, height=None):
+  """Writes `scene` (a HemisphereRig scene such as 'table') in the DTU layout (module docstring).
+
+  Images are res wide and `height` (default 3/4 of res) high, both divisible by 4. The poses are
+  deterministic (`seed` is only recorded). Returns one `SplitSummary` for the scan.
+  """
+  _check_rig(scene, scenes.HemisphereRig, 'DTU')
+  h, w = _image_size(res, height, (4,))
+  scan_dir = os.path.join(out_dir, 'Rectified', f'scan{scan}')
+  calibration_dir = os.path.join(out_dir, 'Calibration', 'cal18')
+  mask_dir = os.path.dirname(dtu.mask_path(os.path.join(out_dir, 'idrmasks'), scan, 0))
+  for folder in (scan_dir, calibration_dir, mask_dir):
+    os.makedirs(folder, exist_ok=True)
+  intrinsics, poses = dtu_intrinsics(scene, h, w), dtu_poses(scene.rig, num_views)
+  transform = dtu.normalization(poses)
+  for view_id, c2w in enumerate(poses):
+    paths = (os.path.join(scan_dir, dtu.image_file(view_id)),
+             os.path.join(scan_dir, dtu.depth_file(view_id)),
+             dtu.mask_path(os.path.join(out_dir, 'idrmasks'), scan, view_id),
+             dtu.calibration_path(os.path.join(out_dir, 'Rectified'), view_id))
+    _write_dtu_view(scene, c2w, intrinsics, h, w, transform, paths)
+  _write_metadata(scene, out_dir, res, seed, 'dtu', height=h, scan=scan,
+                  data_dir='Rectified', mask_dir='idrmasks')
+  return [SplitSummary(f'scan{scan}', num_views, scan_dir)]
+
+
+# LLFF.
+
+
+def llff_matrix(c2w, h, w, focal):
+  """LLFF's 3x5 [down, right, back, position, (h, w, focal)] of an OpenGL camera-to-world."""
+  c2w = np.asarray(c2w, dtype=np.float64)
+  columns = [-c2w[:3, 1], c2w[:3, 0], c2w[:3, 2], c2w[:3, 3], np.array([h, w, focal], float)]
+  return np.stack(columns, axis=1)
+
+
+def _write_llff_folder(folder, rgb, depths, factor):
+  """Writes images [N, H, W, 3] and z-depths [N, H, W] downsampled by `factor` into `folder`."""
+  os.makedirs(folder, exist_ok=True)
+  rgb, depths = datasets.downsample(rgb, factor), datasets.downsample_depth(depths, factor)
+  for k in range(len(rgb)):
+    iio.imwrite(os.path.join(folder, f'image{k:03d}.png'), _to_uint8(rgb[k]))
+    np.save(os.path.join(folder, f'image{k:03d}_depth.npy'), depths[k].astype(np.float32))
+
+
+def write_llff(scene, out_dir, res, seed=0, num_views=24, factors=(8,), height=None):
+  """Writes `scene` (a ForwardRig scene such as 'forward') in the LLFF layout (module docstring).
+
+  Full-resolution images are res wide and `height` (default 3/4 of res) high; `images_{f}/` is
+  written for every factor f (each must divide both sides). Camera offsets are random (seeded).
+  Returns one `SplitSummary` per image folder.
+  """
+  _check_rig(scene, scenes.ForwardRig, 'LLFF')
+  factors = tuple(int(f) for f in factors if int(f) != 1)
+  h, w = _image_size(res, height, factors)
+  focal = camera.focal_from_fov(scene.rig.camera_angle_x, w)
+  poses = scene.rig.random_poses(num_views, seed=[seed, 0])
+  rgb, depths, rows = [], [], []
+  for k, c2w in enumerate(poses):
+    result = raycast.render_view(scene, c2w, h, w, focal)
+    _check_bounds(result, scene.rig, os.path.join(out_dir, 'images', f'image{k:03d}.png'))
+    hit = result.depth > 0
+    if not hit.any():
+      raise ValueError(f'scene {scene.name!r}: view {k} sees no surface; LLFF needs depth bounds')
+    bounds = [result.depth[hit].min(), result.depth[hit].max()]
+    rows.append(np.concatenate([llff_matrix(c2w, h, w, focal).ravel(), bounds]))
+    rgb.append(result.rgb)
+    depths.append(result.depth)
+  os.makedirs(out_dir, exist_ok=True)
+  np.save(os.path.join(out_dir, 'poses_bounds.npy'), np.stack(rows))
+  summaries = []
+  for factor in (1,) + factors:
+    folder = os.path.join(out_dir, 'images' if factor == 1 else f'images_{factor}')
+    _write_llff_folder(folder, np.stack(rgb), np.stack(depths), factor)
+    summaries.append(SplitSummary(os.path.basename(folder), num_views, folder))
+  _write_metadata(scene, out_dir, res, seed, 'llff', height=h, factors=list(factors))
+  return summaries
+
+
 # format name -> writer.
-WRITERS = {'blender': write_blender}
+WRITERS = {'blender': write_blender, 'dtu': write_dtu, 'llff': write_llff}
 
 
 def write_scene(scene, out_dir, res, fmt='blender', **kwargs):
