@@ -5,6 +5,7 @@
 import csv
 import json
 import os
+import sys
 import time
 
 import imageio.v3 as iio
@@ -14,6 +15,7 @@ import tqdm
 from internal import datasets
 from internal import experiment
 from internal import image_metrics
+from internal import lpips
 from internal import render_utils
 
 
@@ -21,11 +23,53 @@ def to_uint8(image):
   return (np.clip(np.nan_to_num(image), 0, 1) * 255 + 0.5).astype(np.uint8)
 
 
-def score(out, views, i):
-  """Per-image metrics of a rendered test view."""
-  metrics = {'name': views.names[i], 'psnr': image_metrics.psnr(out['rgb'], views.images[i]),
-             'ssim': image_metrics.ssim(out['rgb'], views.images[i], window='uniform'),
-             'lpips': None}  # LPIPS arrives with the evaluation module (DTU/LLFF issue).
+def method_name(config):
+  """The method label of a run: Config.method_name, else freenerf (any regularizer) or mipnerf."""
+  if config.method_name:
+    return config.method_name
+  return 'freenerf' if config.freq_reg or config.occ_reg_mult > 0 else 'mipnerf'
+
+
+def run_info(config, step):
+  """What scripts/make_tables.py groups runs by: dataset, method, train views and scene."""
+  num_views = config.num_train_views
+  if num_views is None and config.train_ids is not None:
+    num_views = len(config.train_ids)
+  scene = getattr(config, 'dtu_scan', None) or os.path.basename(os.path.normpath(config.data_dir))
+  return {'dataset_loader': config.dataset_loader, 'method': method_name(config),
+          'num_train_views': num_views, 'scene': scene, 'data_dir': config.data_dir, 'step': step,
+          'max_steps': config.max_steps}
+
+
+def eval_options(config):
+  """The metric options used, recorded in metrics.json next to the numbers they produced."""
+  return {'compute_lpips': config.compute_lpips,
+          'lpips_network': 'vgg16, lin v0.1' if config.compute_lpips else None,
+          'lpips_input_range': config.lpips_input_range if config.compute_lpips else None,
+          'ssim_window': config.ssim_window,
+          'dtu_resize_mode': getattr(config, 'dtu_resize_mode', None)}
+
+
+def make_lpips_fn(config):
+  """The LPIPS callable for `score` (None when disabled); bad options exit before rendering."""
+  if config.ssim_window not in image_metrics.SSIM_WINDOWS:
+    sys.exit(f'error: Config.ssim_window = {config.ssim_window!r} is unknown; use one of '
+             f'{image_metrics.SSIM_WINDOWS}.')
+  if not config.compute_lpips:
+    return None
+  if config.lpips_input_range not in lpips.INPUT_RANGES:
+    sys.exit(f'error: Config.lpips_input_range = {config.lpips_input_range!r} is unknown; use one '
+             f'of {lpips.INPUT_RANGES}.')
+  return lpips.make_lpips_fn(config.lpips_input_range)
+
+
+def score(out, views, i, lpips_fn=None, ssim_window='uniform'):
+  """Per-image metrics of a rendered test view (object metrics too when the views have masks)."""
+  masks = getattr(views, 'masks', None)
+  metrics = {'name': views.names[i]}
+  metrics.update(image_metrics.image_metrics_for_view(
+      out['rgb'], views.images[i], mask=None if masks is None else masks[i], lpips_fn=lpips_fn,
+      ssim_window=ssim_window))
   if views.depths is not None:
     valid = views.depths[i] > 0
     metrics.update(image_metrics.depth_errors(out['distance'], views.depths[i], valid))
@@ -40,9 +84,11 @@ def save_images(out, views, i, folder):
   iio.imwrite(stem + '_acc.png', to_uint8(out['acc']))
 
 
-def write_results(per_image, summary, folder):
+def write_results(per_image, summary, folder, info=None, options=None):
+  """metrics.json ({run_info, options, mean, per_image}) and metrics.csv (per image, then mean)."""
   with open(os.path.join(folder, 'metrics.json'), 'w') as f:
-    json.dump({'mean': summary, 'per_image': per_image}, f, indent=2)
+    json.dump({'run_info': info, 'options': options, 'mean': summary, 'per_image': per_image}, f,
+              indent=2)
   keys = [k for k in per_image[0] if k != 'name']
   with open(os.path.join(folder, 'metrics.csv'), 'w', newline='') as f:
     writer = csv.writer(f)
@@ -59,6 +105,7 @@ def mean_metrics(per_image):
 
 def evaluate(config):
   """Renders and scores every test view; returns the mean metrics."""
+  lpips_fn = make_lpips_fn(config)
   views = experiment.load_views(config, 'test')
   model = experiment.build_model()
   state = experiment.restore_state(config, model, views)
@@ -74,14 +121,16 @@ def evaluate(config):
       out = render_utils.render_image(render_fn, state.params, step,
                                       datasets.image_rays(views, i), config.render_chunk_size,
                                       progress=bar.update)
-      metrics = score(out, views, i)
-      metrics['render_seconds'] = time.time() - start
+      render_seconds = time.time() - start
+      metrics = score(out, views, i, lpips_fn, config.ssim_window)
+      metrics['render_seconds'] = render_seconds
       per_image.append(metrics)
       save_images(out, views, i, folder)
   summary = mean_metrics(per_image)
   summary.update(step=step, num_images=views.num_images)
+  info, options = run_info(config, step), eval_options(config)
   for name in (folder, config.checkpoint_dir):  # The latest results also sit beside checkpoints.
-    write_results(per_image, summary, name)
+    write_results(per_image, summary, name, info, options)
   print(json.dumps(summary, indent=2))
   return summary
 

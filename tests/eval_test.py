@@ -1,0 +1,65 @@
+"""eval.py's scoring and bookkeeping (no rendering): object metrics, run_info, options."""
+import dataclasses
+import json
+import types
+
+import numpy as np
+import pytest
+
+import eval as eval_script
+from internal import configs
+
+
+def fake_views(masks):
+  rng = np.random.default_rng(0)
+  images = rng.random((2, 20, 24, 3))
+  return types.SimpleNamespace(images=images, names=('a', 'b'), depths=None, masks=masks)
+
+
+def test_score_adds_object_metrics_only_with_masks():
+  out = {'rgb': np.clip(fake_views(None).images[1] + 0.1, 0, 1)}
+  plain = eval_script.score(out, fake_views(None), 1, lpips_fn=lambda a, b: 0.25)
+  assert plain['name'] == 'b' and plain['lpips'] == 0.25 and plain['average'] > 0
+  assert not any(k.startswith('object_') for k in plain)
+  masks = np.zeros((2, 20, 24), bool)
+  masks[1, 5:15, 4:20] = True
+  masked = eval_script.score(out, fake_views(masks), 1, lpips_fn=lambda a, b: 0.25)
+  assert {'object_psnr', 'object_ssim', 'object_lpips', 'object_average'} <= set(masked)
+  assert masked['psnr'] == plain['psnr']
+
+
+def test_views_without_a_masks_field_score_full_image_metrics():
+  views = fake_views(None)
+  del views.masks  # datasets.Views before the DTU loader adds the field
+  metrics = eval_script.score({'rgb': views.images[0]}, views, 0, lpips_fn=None)
+  assert metrics['psnr'] == pytest.approx(100.0) and metrics['lpips'] is None
+
+
+@pytest.mark.parametrize('bindings, method', [
+    ({}, 'freenerf'), ({'freq_reg': False}, 'freenerf'),
+    ({'freq_reg': False, 'occ_reg_mult': 0.0}, 'mipnerf'),
+    ({'freq_reg': False, 'occ_reg_mult': 0.0, 'method_name': 'regnerf'}, 'regnerf')])
+def test_method_name(bindings, method):
+  config = dataclasses.replace(configs.Config(), data_dir='/data/dtu/scan8/', **bindings)
+  assert eval_script.run_info(config, 7)['method'] == method
+
+
+def test_run_info_and_options_are_json_ready():
+  config = dataclasses.replace(configs.Config(), data_dir='/data/dtu/scan8/', train_ids=(25, 22),
+                               lpips_input_range='released', ssim_window='gaussian')
+  info, options = eval_script.run_info(config, 7), eval_script.eval_options(config)
+  assert info['scene'] == 'scan8' and info['num_train_views'] == 2 and info['step'] == 7
+  assert options['lpips_input_range'] == 'released' and options['ssim_window'] == 'gaussian'
+  assert 'dtu_resize_mode' in options
+  json.dumps({'run_info': info, 'options': options})
+
+
+def test_bad_metric_options_exit_before_rendering():
+  config = dataclasses.replace(configs.Config(), ssim_window='box')
+  with pytest.raises(SystemExit, match='ssim_window'):
+    eval_script.make_lpips_fn(config)
+  config = dataclasses.replace(configs.Config(), lpips_input_range='unit')
+  with pytest.raises(SystemExit, match='lpips_input_range'):
+    eval_script.make_lpips_fn(config)
+  config = dataclasses.replace(configs.Config(), compute_lpips=False, lpips_input_range='unit')
+  assert eval_script.make_lpips_fn(config) is None  # not checked when LPIPS is off
