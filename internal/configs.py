@@ -25,7 +25,13 @@ class Config:
   white_background: bool = True  # Composite RGBA images (and renders) over white.
   num_train_views: Optional[int] = None  # Few-shot: use the first n ids of the split (None: all).
   train_ids: Optional[Tuple[int, ...]] = None  # Override the split file's training ids.
+  test_ids: Optional[Tuple[int, ...]] = None  # Override the test ids (DTU, LLFF).
   num_test_views: Optional[int] = None  # Override the split file's number of test views.
+  dtu_scan: Optional[int] = None  # DTU scan number (data_dir is the Rectified folder).
+  dtu_mask_dir: Optional[str] = None  # DTU object masks (idrmasks) for object metrics.
+  dtu_light: str = '3'  # DTU light condition ('0'..'6' or 'max').
+  dtu_resize_mode: str = 'area'  # 'area' (correct) or 'released' (the release's bilinear resize).
+  llff_hold: Optional[int] = None  # LLFF: every n-th image is a test view (None: splits.json, 8).
   batching: str = 'single_image'  # 'single_image' (each batch from one image) or 'all_images'.
   batch_size: int = 4096  # Rays per train step (global, across devices).
   render_chunk_size: int = 4096  # Rays per forward pass when rendering full images.
@@ -54,6 +60,11 @@ class Config:
   occ_reg_range: int = 10  # M: samples nearest the camera that are penalized.
   occ_wb_prior: bool = False  # DTU's black/white background prior.
   occ_wb_range: int = 15  # Samples the background prior looks at.
+  # Evaluation (eval.py).
+  compute_lpips: bool = True  # Score LPIPS (VGG16, v0.1 lins) and the Average error per test view.
+  lpips_input_range: str = 'standard'  # 'standard' (images -> [-1, 1]) or 'released' ([0, 1]).
+  ssim_window: str = 'uniform'  # SSIM window: 'uniform' 7x7 (the release) or 'gaussian' (mip-NeRF).
+  method_name: Optional[str] = None  # Method label in metrics.json (None: freenerf or mipnerf).
   # Bookkeeping.
   seed: int = 0  # Seeds parameters, batches and per-step keys.
   checkpoint_dir: Optional[str] = None  # Where checkpoints, logs and the resolved config go.

@@ -11,18 +11,49 @@ import jax
 from internal import checkpoints
 from internal import configs
 from internal import datasets
+from internal import dtu
+from internal import llff
 from internal import models
+from internal import render_config  # noqa: F401  (registers RenderConfig before gin parses)
 from internal import train_utils
 from internal.synthetic import scenes as synthetic_scenes
 from internal.synthetic import writers as synthetic_writers
 
-LOADERS = {'blender': datasets.load_blender}
 
 
-def parse_flags(description, argv=None, extra_flags=None):
+def _blender(config, split):
+  kwargs = dict(factor=config.factor, white_background=config.white_background)
+  if split == 'train':
+    kwargs.update(num_train_views=config.num_train_views, train_ids=config.train_ids)
+  elif split == 'test':
+    kwargs.update(num_test_views=config.num_test_views)
+  return datasets.load_blender(config.data_dir, split, **kwargs)
+
+
+def _dtu(config, split):
+  if config.dtu_scan is None:
+    raise datasets.DatasetError('Config.dtu_scan is not set; bind it to a scan number such as 8.')
+  return dtu.load_dtu(config.data_dir, split, config.dtu_scan, factor=config.factor,
+                      num_train_views=config.num_train_views, train_ids=config.train_ids,
+                      test_ids=config.test_ids, light=config.dtu_light,
+                      resize_mode=config.dtu_resize_mode, mask_dir=config.dtu_mask_dir)
+
+
+def _llff(config, split):
+  return llff.load_llff(config.data_dir, split, factor=config.factor,
+                        num_train_views=config.num_train_views, train_ids=config.train_ids,
+                        test_ids=config.test_ids, llff_hold=config.llff_hold)
+
+
+# Config.dataset_loader -> (config, split) -> Views.
+LOADERS = {'blender': _blender, 'dtu': _dtu, 'llff': _llff}
+
+
+def parse_flags(description, argv=None, extra_flags=None, require_checkpoint_dir=True):
   """Parses --gin_configs / --gin_bindings (plus script flags) and loads the Config.
 
-  Exits with one line naming the problem when the configuration is bad.
+  Exits with one line naming the problem when the configuration is bad (or, when
+  `require_checkpoint_dir`, when Config.checkpoint_dir is unset).
   """
   parser = argparse.ArgumentParser(description=description)
   parser.add_argument('--gin_configs', nargs='+', action='extend', default=[],
@@ -36,10 +67,25 @@ def parse_flags(description, argv=None, extra_flags=None):
     config = configs.load_config(args.gin_configs, args.gin_bindings)
   except configs.ConfigError as e:
     sys.exit(f'error: {e}')
-  if config.checkpoint_dir is None:
+  if config.checkpoint_dir is None and require_checkpoint_dir:
     sys.exit('error: Config.checkpoint_dir is not set; bind it in a gin file or with '
              '--gin_bindings "Config.checkpoint_dir = \'DIR\'".')
   return args, config
+
+
+def load_run_config(run_dir, gin_bindings=()):
+  """The Config of a finished run: its saved `config.gin`, then `gin_bindings`, in `run_dir`.
+
+  Config.checkpoint_dir becomes `run_dir`. Exits with one line when the file is missing or bad.
+  """
+  path = os.path.join(run_dir, 'config.gin')
+  if not os.path.isfile(path):
+    sys.exit(f'error: {path} is missing; train.py writes it next to the checkpoints of a run.')
+  bindings = list(gin_bindings) + [f'Config.checkpoint_dir = {os.path.abspath(run_dir)!r}']
+  try:
+    return configs.load_config([path], bindings)
+  except configs.ConfigError as e:
+    sys.exit(f'error: {path}: {e}')
 
 
 def load_views(config, split):
@@ -50,13 +96,8 @@ def load_views(config, split):
   if config.data_dir is None:
     sys.exit('error: Config.data_dir is not set; bind it to a scene folder.')
   ensure_synthetic_scene(config)
-  kwargs = dict(factor=config.factor, white_background=config.white_background)
-  if split == 'train':
-    kwargs.update(num_train_views=config.num_train_views, train_ids=config.train_ids)
-  elif split == 'test':
-    kwargs.update(num_test_views=config.num_test_views)
   try:
-    return LOADERS[config.dataset_loader](config.data_dir, split, **kwargs)
+    return LOADERS[config.dataset_loader](config, split)
   except datasets.DatasetError as e:
     sys.exit(f'error: {e}')
 
@@ -67,10 +108,18 @@ def ensure_synthetic_scene(config):
     return
   if os.path.isdir(config.data_dir) and os.listdir(config.data_dir):
     return
+  # The DTU layout puts scans under <root>/Rectified, cameras under <root>/Calibration.
+  root = config.data_dir
+  kwargs = {}
+  if config.dataset_loader == 'dtu':
+    root = os.path.dirname(os.path.normpath(config.data_dir))
+    kwargs = {'scan': config.dtu_scan}
+  elif config.dataset_loader == 'llff':
+    kwargs = {'factors': (config.factor,)}
   print(f'Generating synthetic scene {config.synthetic_scene!r} at {config.synthetic_res}px '
-        f'into {config.data_dir} ...')
-  synthetic_writers.write_scene(synthetic_scenes.get_scene(config.synthetic_scene),
-                                config.data_dir, config.synthetic_res, fmt=config.dataset_loader)
+        f'into {root} ...')
+  synthetic_writers.write_scene(synthetic_scenes.get_scene(config.synthetic_scene), root,
+                                config.synthetic_res, fmt=config.dataset_loader, **kwargs)
 
 
 def build_model():
