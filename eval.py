@@ -3,6 +3,7 @@
     python eval.py --gin_configs configs/demo.gin
 """
 import csv
+import glob
 import json
 import os
 import sys
@@ -63,8 +64,37 @@ def make_lpips_fn(config):
   return lpips.make_lpips_fn(config.lpips_input_range)
 
 
-def score(out, views, i, lpips_fn=None, ssim_window='uniform'):
-  """Per-image metrics of a rendered test view (object metrics too when the views have masks)."""
+def load_pseudo_depths(path, views):
+  """Depth maps [N, H, W] that eval.py saved for the same test views of another run.
+
+  The supplement's protocol: a mip-NeRF trained on all views gives pseudo ground-truth depth.
+  `path` is that run's checkpoint_dir (its newest eval_step_* folder is used) or an eval folder.
+  """
+  folders = sorted(glob.glob(os.path.join(path, 'eval_step_*')),
+                   key=lambda f: int(f.rsplit('_', 1)[1]))
+  folder = folders[-1] if folders else path
+  meta = os.path.join(folder, 'metrics.json')
+  if not os.path.isfile(meta):
+    sys.exit(f'error: Config.pseudo_depth_dir: no {meta}; run eval.py on the all-views run first.')
+  with open(meta) as f:
+    names = [m['name'] for m in json.load(f)['per_image']]
+  if names != list(views.names):
+    sys.exit(f'error: {meta} scores other test views than this run ({names[:3]}... vs '
+             f'{list(views.names)[:3]}...); evaluate both runs on the same split.')
+  files = [os.path.join(folder, f'{i:03d}_depth.npy') for i in range(len(names))]
+  missing = [f for f in files if not os.path.isfile(f)]
+  if missing:
+    sys.exit(f'error: {missing[0]} is missing; re-run eval.py on the all-views run.')
+  return np.stack([np.load(f) for f in files])
+
+
+def score(out, views, i, lpips_fn=None, ssim_window='uniform', pseudo_depths=None):
+  """Per-image metrics of a rendered test view (object metrics too when the views have masks).
+
+  Depth errors compare the expected depth (ray parameter t) with the scene's true depth where it
+  has one, and with a pseudo ground truth from another run when given (over object pixels when
+  the views have masks, else over every pixel).
+  """
   masks = getattr(views, 'masks', None)
   metrics = {'name': views.names[i]}
   metrics.update(image_metrics.image_metrics_for_view(
@@ -73,6 +103,10 @@ def score(out, views, i, lpips_fn=None, ssim_window='uniform'):
   if views.depths is not None:
     valid = views.depths[i] > 0
     metrics.update(image_metrics.depth_errors(out['distance'], views.depths[i], valid))
+  if pseudo_depths is not None:
+    valid = np.ones(pseudo_depths[i].shape, bool) if masks is None else masks[i]
+    errors = image_metrics.depth_errors(out['distance'], pseudo_depths[i], valid)
+    metrics.update({f'pseudo_{k}': v for k, v in errors.items()})
   return metrics
 
 
@@ -82,6 +116,7 @@ def save_images(out, views, i, folder):
   iio.imwrite(stem + '_rgb.png', to_uint8(out['rgb']))
   iio.imwrite(stem + '_depth.png', to_uint8(depth))
   iio.imwrite(stem + '_acc.png', to_uint8(out['acc']))
+  np.save(stem + '_depth.npy', out['distance'].astype(np.float32))  # for pseudo-GT depth
 
 
 def write_results(per_image, summary, folder, info=None, options=None):
@@ -109,6 +144,8 @@ def evaluate(config):
   views = experiment.load_views(config, 'test')
   model = experiment.build_model()
   state = experiment.restore_state(config, model, views)
+  pseudo_depths = (None if config.pseudo_depth_dir is None else
+                   load_pseudo_depths(config.pseudo_depth_dir, views))
   step = int(state.step)
   render_fn = render_utils.make_render_fn(model, config)
   folder = os.path.join(config.checkpoint_dir, f'eval_step_{step}')
@@ -122,7 +159,7 @@ def evaluate(config):
                                       datasets.image_rays(views, i), config.render_chunk_size,
                                       progress=bar.update)
       render_seconds = time.time() - start
-      metrics = score(out, views, i, lpips_fn, config.ssim_window)
+      metrics = score(out, views, i, lpips_fn, config.ssim_window, pseudo_depths)
       metrics['render_seconds'] = render_seconds
       per_image.append(metrics)
       save_images(out, views, i, folder)

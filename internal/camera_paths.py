@@ -43,17 +43,6 @@ def path_angles(num_frames, num_rotations=1.0, endpoint=False):
   return 2.0 * np.pi * num_rotations * np.arange(num_frames) / max(steps, 1)
 
 
-def average_pose(c2w):
-  """[4, 4] pose at the mean camera position, with the mean viewing and up directions."""
-  c2w = _poses(c2w)
-  backward = _unit(c2w[:, :3, 2].mean(axis=0))
-  right = _unit(np.cross(c2w[:, :3, 1].mean(axis=0), backward))
-  pose = np.eye(4)
-  pose[:3, 0], pose[:3, 1], pose[:3, 2] = right, np.cross(backward, right), backward
-  pose[:3, 3] = c2w[:, :3, 3].mean(axis=0)
-  return pose
-
-
 def closest_point_to_axes(c2w, min_conditioning=1e-6):
   """The point [3] with the least summed squared distance to the cameras' optical axes.
 
@@ -82,7 +71,7 @@ def spiral_path(c2w_train, near_bound, far_bound, num_frames, num_rotations=2.0,
                 radius_percentile=90.0, dt=0.75, endpoint=False):
   """The forward-facing (LLFF) spiral: [num_frames, 4, 4].
 
-  In the frame of `average_pose(c2w_train)` the camera k sits at
+  In the frame of `camera.average_pose(c2w_train)` the camera k sits at
   (r_x cos a, r_y sin a, r_z sin(a / num_rotations)), a = `path_angles(...)[k]`: an ellipse in the
   average camera's image plane traversed num_rotations times while the camera moves forward and
   back once. The radii r are the `radius_percentile` percentile of |camera - mean camera| along
@@ -90,7 +79,7 @@ def spiral_path(c2w_train, near_bound, far_bound, num_frames, num_rotations=2.0,
   front of the average camera, with the average camera's up direction.
   """
   c2w_train = _poses(c2w_train)
-  centre = average_pose(c2w_train)
+  centre = camera.average_pose(_poses(c2w_train))
   local = (c2w_train[:, :3, 3] - centre[:3, 3]) @ centre[:3, :3]
   radii = np.percentile(np.abs(local), radius_percentile, axis=0)
   focus = centre[:3, 3] - focus_depth(near_bound, far_bound, dt) * centre[:3, 2]

@@ -64,6 +64,8 @@ class Config:
   compute_lpips: bool = True  # Score LPIPS (VGG16, v0.1 lins) and the Average error per test view.
   lpips_input_range: str = 'standard'  # 'standard' (images -> [-1, 1]) or 'released' ([0, 1]).
   ssim_window: str = 'uniform'  # SSIM window: 'uniform' 7x7 (the release) or 'gaussian' (mip-NeRF).
+  pseudo_depth_dir: Optional[str] = None  # An all-views run evaluated on the same test views:
+  #   its depths are the pseudo ground truth of the pseudo_depth_* errors (the supplement's A.2).
   method_name: Optional[str] = None  # Method label in metrics.json (None: freenerf or mipnerf).
   # Bookkeeping.
   seed: int = 0  # Seeds parameters, batches and per-step keys.

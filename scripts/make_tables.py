@@ -25,7 +25,9 @@ OBJECT_COLUMNS = (('object_psnr', 'Obj. PSNR', '.2f'), ('object_ssim', 'Obj. SSI
 FULL_COLUMNS = (('psnr', 'PSNR', '.2f'), ('ssim', 'SSIM', '.3f'), ('lpips', 'LPIPS', '.3f'),
                 ('average', 'Avg.', '.3f'))
 DEPTH_COLUMNS = (('depth_mae', 'Depth MAE', '.4f'), ('depth_rmse', 'Depth RMSE', '.4f'),
+                 ('pseudo_depth_mae', 'Pseudo-GT depth MAE', '.4f'),
                  ('paper_depth_error', "Depth error (paper's metric)", '.2f'))
+ALWAYS_SHOWN = ('depth_mae', 'depth_rmse')
 OPTION_KEYS = ('lpips_input_range', 'ssim_window', 'dtu_resize_mode')
 # One table cell: the runs of one dataset, method, view count and metric options. `expected` is
 # the paper's scene list for the dataset, else every scene seen in any run of that dataset.
@@ -174,7 +176,7 @@ def dataset_section(dataset, cells, paper):
   shown = _published_keys(paper, dataset) | {k for c in cells for k, v in c.values.items()
                                              if v is not None}
   quality_cols = tuple(c for c in OBJECT_COLUMNS if c[0] in shown) + FULL_COLUMNS
-  depth_cols = DEPTH_COLUMNS if 'paper_depth_error' in shown else DEPTH_COLUMNS[:2]
+  depth_cols = tuple(c for c in DEPTH_COLUMNS if c[0] in shown or c[0] in ALWAYS_SHOWN)
   names = ['Method', 'Views', 'Source', 'Scenes']
   lines = [f'## {DATASET_NAMES.get(dataset, dataset)}', '']
   if not mixed:
@@ -201,8 +203,9 @@ def markdown(cells, paper):
            'published numbers only (– where none).',
            'A cell averages per-scene means over the scenes found ("Scenes": found/expected); '
            'Avg. is thus the mean of per-image Average errors. '
-           "Depth MAE/RMSE are against the scenes' true depth; the paper's depth error is against "
-           'a mip-NeRF trained on all views.', '']
+           "Depth MAE/RMSE are against the scenes' true depth; pseudo-GT depth (Config."
+           "pseudo_depth_dir) and the paper's depth error are against a mip-NeRF trained on all "
+           'views.', '']
   for dataset in sorted({c.dataset for c in cells}):
     lines += dataset_section(dataset, [c for c in cells if c.dataset == dataset], paper)
   return '\n'.join(lines)

@@ -99,7 +99,7 @@ def test_orbit_parameters_recover_the_rig():
 
 def test_average_pose_of_identical_cameras_is_that_camera():
   pose = camera.look_at([1.0, 2.0, 3.0], [0.0, 0.5, 0.0])
-  np.testing.assert_allclose(camera_paths.average_pose(np.stack([pose] * 3)), pose, atol=1e-12)
+  np.testing.assert_allclose(camera.average_pose(np.stack([pose] * 3)), pose, atol=1e-12)
 
 
 def test_spiral_looks_at_the_focus_and_stays_on_its_ellipse():
@@ -107,7 +107,7 @@ def test_spiral_looks_at_the_focus_and_stays_on_its_ellipse():
   rig = forward_rig(rng)
   near, far = 2.0, 20.0
   path = camera_paths.spiral_path(rig, near, far, 40, num_rotations=2)
-  centre = camera_paths.average_pose(rig)
+  centre = camera.average_pose(rig)
   depth = 1.0 / (0.25 / near + 0.75 / far)
   focus = centre[:3, 3] - depth * centre[:3, 2]
   np.testing.assert_allclose(axis_miss(path, focus), 0.0, atol=1e-9)

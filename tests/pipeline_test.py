@@ -46,3 +46,25 @@ def test_llff_pipeline(tmp_path):
                                         f"Config.checkpoint_dir = '{tmp_path}/run'"])
   assert metrics['run_info']['dataset_loader'] == 'llff'
   assert metrics['mean']['num_images'] == 3  # ids 0, 8, 16 of 24 views
+
+
+def test_pseudo_ground_truth_depth(tmp_path):
+  """Scoring a run against its own saved depths gives zero error; a mismatched split is refused."""
+  root = str(tmp_path / 'blender')
+  writers.write_scene(scenes.get_scene('spheres'), root, 16, num_train=100, num_val=1, num_test=4)
+  common = [f"Config.data_dir = '{root}'", f"Config.checkpoint_dir = '{tmp_path}/run'",
+            'Config.num_test_views = 2', 'Config.synthetic_scene = None']
+  run('blender_8_freenerf.gin', common + ['Config.factor = 1'])
+  config = configs.load_config([os.path.join(configs.CONFIG_DIR, 'blender_8_freenerf.gin')],
+                               common + TINY + ['Config.factor = 1',
+                                                f"Config.pseudo_depth_dir = '{tmp_path}/run'"])
+  summary = eval_script.evaluate(config)
+  assert summary['pseudo_depth_mae'] == 0.0
+  assert summary['depth_mae'] > 0.0
+  mismatched = configs.load_config(
+      [os.path.join(configs.CONFIG_DIR, 'blender_8_freenerf.gin')],
+      common[:2] + TINY + ['Config.factor = 1', 'Config.num_test_views = 3',
+                           'Config.synthetic_scene = None',
+                           f"Config.pseudo_depth_dir = '{tmp_path}/run'"])
+  with pytest.raises(SystemExit, match='other test views'):
+    eval_script.evaluate(mismatched)
