@@ -2,6 +2,7 @@
 
 The frequency masks enter `__call__` as arrays, so a step-dependent mask never retraces.
 """
+import dataclasses
 from typing import Callable, Optional
 
 import flax.linen as nn
@@ -111,6 +112,7 @@ class MipNerfModel(nn.Module):
   density_bias: float = -1.0  # Added to raw density before the activation.
   density_noise: float = 1.0  # Std of Gaussian noise on raw density while training.
   rgb_padding: float = 0.001  # Sigmoid colour is stretched to [-pad, 1 + pad].
+  remat: bool = False  # Recompute the MLP's activations in the backward pass (less memory).
   mlp: Optional[MLP] = None  # None builds a gin-configured MLP().
 
   def point_band_ids(self):
@@ -123,7 +125,13 @@ class MipNerfModel(nn.Module):
     return encoding.band_ids(3, 0, self.deg_view, self.append_identity, self.encoding_layout)
 
   def setup(self):
-    self.net = self.mlp if self.mlp is not None else MLP()
+    # The MLP is always rebuilt here from resolved fields, so its parameters are named 'net'
+    # whether it came from gin or from the `mlp` argument, and remat (a lifted transform, which
+    # would drop gin bindings) sees explicit values.
+    template = self.mlp if self.mlp is not None else MLP()
+    fields = {f.name: getattr(template, f.name) for f in dataclasses.fields(MLP)
+              if f.init and f.name not in ('parent', 'name')}
+    self.net = (nn.remat(MLP) if self.remat else MLP)(**fields)
 
   def _encode_points(self, means, covs, point_mask):
     enc = encoding.integrated_pos_enc(means, covs, self.min_deg_point, self.max_deg_point,

@@ -225,7 +225,11 @@ def test_rgb_within_padded_range(tiny):
 
 def test_normals_match_finite_differences_of_density(tiny):
   model, rays, params = tiny['model'], tiny['rays'], tiny['params']
-  pm, vm = tiny['masks']
+  _, vm = tiny['masks']
+  # Keep bands < 8: a float32 gradient through sin(2^k x) carries ~2^k x 1e-7 of rounding, so
+  # through bands up to 2^15 the normal's direction is only good to ~1e-2 whatever the code does
+  # (measured: 3e-2 for one random init). The masked-off bands still exercise the mask path.
+  pm = np.where(np.asarray(model.point_band_ids()) < 8, 1.0, 0.0).astype(np.float32)
   max_deg = 16
   outs = jax.jit(lambda p: model.apply({'params': p}, jax.random.key(2), rays, False, True, pm, vm,
                                        compute_normals=True))(params)
@@ -277,3 +281,32 @@ def test_band_ids_of_the_model():
   p_ids, v_ids = models.point_and_view_band_ids(_model())
   np.testing.assert_array_equal(p_ids, ref.layout_band_ids(3, 16, True, 'sin_then_cos'))
   np.testing.assert_array_equal(v_ids, ref.layout_band_ids(3, 4, True, 'sin_then_cos'))
+
+
+def test_remat_gives_the_same_outputs_and_gradients():
+  """Rematerialization changes memory and time, never the math or the parameter tree."""
+  import jax
+  import numpy as np
+  from internal import models as models_lib
+  from internal.rays import Rays
+  mlp = models_lib.MLP(net_depth=3, net_width=16, skip_layer=2, net_width_condition=8)
+  plain = models_lib.MipNerfModel(num_samples=8, mlp=mlp)
+  remat = models_lib.MipNerfModel(num_samples=8, mlp=mlp, remat=True)
+  rng = np.random.default_rng(0)
+  d = rng.normal(size=(16, 3)).astype(np.float32)
+  ones = np.ones((16, 1), np.float32)
+  rays = Rays(origins=-3 * d, directions=d, viewdirs=d / np.linalg.norm(d, axis=-1, keepdims=True),
+              radii=ones * 0.01, near=ones, far=ones * 5, lossmult=ones)
+  masks = (np.ones(plain.point_band_ids().shape, np.float32),
+           np.ones(plain.view_band_ids().shape, np.float32))
+  key = jax.random.key(0)
+  params = plain.init(key, key, rays, False, True, *masks)
+  assert jax.tree_util.tree_structure(params) == jax.tree_util.tree_structure(
+      remat.init(key, key, rays, False, True, *masks))
+
+  def loss(model, p):
+    return sum(o['rgb'].sum() + o['distance'].sum() for o in model.apply(p, key, rays, True, True,
+                                                                         *masks))
+  grads = [jax.grad(lambda p, m=m: loss(m, p))(params) for m in (plain, remat)]
+  for a, b in zip(jax.tree_util.tree_leaves(grads[0]), jax.tree_util.tree_leaves(grads[1])):
+    np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-6)
