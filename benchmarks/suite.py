@@ -1,0 +1,249 @@
+"""The benchmark suite (not a test): train-step speed, memory and achieved FLOP/s per setting.
+
+    python -m benchmarks.suite [--quick] [--out-dir benchmarks/results]
+
+Writes suite.json and suite.md. Every measurement runs in its own subprocess, so peak memory
+(ru_maxrss) belongs to that setting alone; the machine's limit (dense float32 matmul rates) is
+measured in the same run. Step times are medians after a warm-up step.
+"""
+import argparse
+import json
+import os
+import platform
+import resource
+import subprocess
+import sys
+import time
+
+import numpy as np
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+# name: (rays, samples per level, model overrides, config overrides)
+SETTINGS = {
+    'paper_4096x128': (4096, 128, {}, {}),
+    'ablation_1024x128': (1024, 128, {}, {}),
+    'release_ref_1024x64': (1024, 64, {}, {}),
+    'release_ref_1024x64_mipnerf': (1024, 64, {}, {'freq_reg': False, 'occ_reg_mult': 0.0}),
+    'release_ref_1024x64_bf16': (1024, 64, {'matmul_dtype': 'bfloat16'}, {}),
+    'release_ref_1024x64_remat': (1024, 64, {'remat': True}, {}),
+    'demo_cpu': (1024, 32, {'net_depth': 4, 'net_width': 128, 'skip_layer': 2,
+                            'net_width_condition': 64, 'max_deg_point': 10}, {}),
+}
+QUICK = {'release_ref_1024x64': (256, 16, {}, {}),
+         'release_ref_1024x64_mipnerf': (256, 16, {}, {'freq_reg': False, 'occ_reg_mult': 0.0})}
+MODEL_KEYS = ('max_deg_point',)  # overrides that belong to MipNerfModel, not MLP
+
+
+def mlp_macs_per_sample(mlp, point_dims, view_dims):
+  """Multiply-adds of one MLP evaluation (trunk with skip, density, bottleneck, view branch)."""
+  macs, width_in = 0, point_dims
+  for i in range(mlp.net_depth):
+    macs += width_in * mlp.net_width
+    width_in = mlp.net_width + (point_dims if i % mlp.skip_layer == 0 and i > 0 else 0)
+  macs += width_in  # density head
+  macs += width_in * mlp.net_width  # bottleneck
+  width_in = mlp.net_width + view_dims
+  for _ in range(mlp.net_depth_condition):
+    macs += width_in * mlp.net_width_condition
+    width_in = mlp.net_width_condition
+  return macs + width_in * mlp.num_rgb_channels
+
+
+def build(rays, samples, model_overrides, config_overrides):
+  """(config, model, batch) of one setting; FreeNeRF ('paper' mask mid-schedule) by default."""
+  from benchmarks.train_step import random_batch
+  from internal import configs
+  from internal import models
+  bindings = ['Config.max_steps = 1000', "Config.freq_reg_mode = 'paper'"]
+  bindings += [f'Config.{k} = {v!r}' for k, v in config_overrides.items()]
+  config = configs.load_config([], bindings)
+  mlp_kwargs = {k: v for k, v in model_overrides.items() if k not in MODEL_KEYS + ('remat',)}
+  model_kwargs = {k: v for k, v in model_overrides.items() if k in MODEL_KEYS + ('remat',)}
+  model = models.MipNerfModel(num_samples=samples, mlp=models.MLP(**mlp_kwargs), **model_kwargs)
+  return config, model, random_batch(rays)
+
+
+def time_calls(fn, num_calls):
+  times = []
+  for _ in range(num_calls):
+    start = time.perf_counter()
+    fn()
+    times.append(time.perf_counter() - start)
+  return float(np.median(times))
+
+
+def measure_step(name, steps):
+  """One setting in this process: step time, the MLP-only time of the same shapes, peak memory."""
+  import jax
+  import jax.numpy as jnp
+  from internal import train_utils
+  rays, samples, model_over, config_over = (QUICK if name in QUICK and steps < 3 else SETTINGS)[name]
+  config, model, batch = build(rays, samples, model_over, config_over)
+  batch = jax.device_put(batch)
+  state = train_utils.create_train_state(model, config,
+                                         jax.tree_util.tree_map(lambda x: x[:8], batch.rays))
+  state = state.replace(step=jnp.asarray(400, jnp.int32))
+  step_fn = jax.jit(train_utils.make_train_step(model, config), donate_argnums=0)
+  holder = {'state': state}
+
+  def one_step():
+    holder['state'], stats = step_fn(holder['state'], batch)
+    jax.block_until_ready(stats['loss'])
+  one_step()  # compile
+  step_s = time_calls(one_step, steps)
+  mlp = model.mlp
+  point_dims, view_dims = len(model.point_band_ids()), len(model.view_band_ids())
+  samples_per_step = rays * samples * model.num_levels
+  flops = 2 * 3 * mlp_macs_per_sample(mlp, point_dims, view_dims) * samples_per_step
+  mlp_s = measure_mlp_only(mlp, holder['state'].params['net'], rays, samples, model.num_levels,
+                           point_dims, view_dims, steps)
+  return {'setting': name, 'rays': rays, 'samples_per_level': samples, 'levels': model.num_levels,
+          'ms_per_step': 1e3 * step_s, 'rays_per_s': rays / step_s,
+          'samples_per_s': samples_per_step / step_s, 'mlp_tflop_per_step': flops / 1e12,
+          'achieved_gflops': flops / step_s / 1e9, 'mlp_only_ms': 1e3 * mlp_s,
+          'step_over_mlp_only': step_s / mlp_s,
+          'peak_rss_gb': resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20}
+
+
+def measure_mlp_only(mlp, params, rays, samples, levels, point_dims, view_dims, steps):
+  """Forward + backward (parameter gradients) of the bare MLP on the step's sample shapes."""
+  import jax
+  import jax.numpy as jnp
+  keys = jax.random.split(jax.random.key(0), 2 * levels)
+  xs = [jax.random.normal(keys[i], (rays, samples, point_dims)) for i in range(levels)]
+  vs = [jax.random.normal(keys[levels + i], (rays, view_dims)) for i in range(levels)]
+
+  def loss(p):
+    total = 0.0
+    for x, v in zip(xs, vs):
+      rgb, density = mlp.apply({'params': p}, x, v)
+      total = total + jnp.sum(rgb) + jnp.sum(density)
+    return total
+  grad_fn = jax.jit(jax.grad(loss))
+  jax.block_until_ready(grad_fn(params))
+  return time_calls(lambda: jax.block_until_ready(grad_fn(params)), steps)
+
+
+def measure_matmul(repeats=5):
+  """The machine's dense float32 limits: a 2048^2 product and a 65536x256 by 256x256 layer."""
+  import jax
+  import jax.numpy as jnp
+  out = {}
+  for name, (m, k, n) in {'matmul_2048': (2048, 2048, 2048),
+                          'layer_65536x256x256': (65536, 256, 256)}.items():
+    a = jax.random.normal(jax.random.key(1), (m, k))
+    b = jax.random.normal(jax.random.key(2), (k, n))
+    f = jax.jit(jnp.matmul)
+    jax.block_until_ready(f(a, b))
+    seconds = time_calls(lambda: jax.block_until_ready(f(a, b)), repeats)
+    out[name + '_gflops'] = 2 * m * k * n / seconds / 1e9
+  return out
+
+
+def measure_render(chunk=4096):
+  """Eval rays/s of the paper model (2 x 128 samples) at the chunk size."""
+  import jax
+  from internal import render_utils
+  from internal import train_utils
+  config, model, batch = build(chunk, 128, {}, {})
+  state = train_utils.create_train_state(model, config,
+                                         jax.tree_util.tree_map(lambda x: x[:8], batch.rays))
+  render = render_utils.make_render_fn(model, config)
+  rays = jax.device_put(batch.rays)
+  jax.block_until_ready(render(state.params, 1000, rays))
+  seconds = time_calls(lambda: jax.block_until_ready(render(state.params, 1000, rays)), 3)
+  return {'render_chunk': chunk, 'render_rays_per_s': chunk / seconds,
+          'peak_rss_gb': resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20}
+
+
+def run_child(args):
+  """Runs one measurement in a fresh process and returns its JSON."""
+  cmd = [sys.executable, '-m', 'benchmarks.suite'] + args
+  result = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True)
+  if result.returncode:
+    raise RuntimeError(f'{" ".join(args)} failed:\n{result.stderr[-2000:]}')
+  return json.loads(result.stdout.strip().splitlines()[-1])
+
+
+def machine_info():
+  import jax
+  cpu = platform.processor()
+  if os.path.exists('/proc/cpuinfo'):
+    with open('/proc/cpuinfo') as f:
+      names = [line.split(':', 1)[1].strip() for line in f if line.startswith('model name')]
+    cpu = names[0] if names else cpu
+  commit = subprocess.run(['git', 'rev-parse', '--short', 'HEAD'], cwd=ROOT, capture_output=True,
+                          text=True).stdout.strip()
+  return {'cpu': cpu, 'cores': os.cpu_count(), 'devices': [str(d) for d in jax.devices()],
+          'jax': jax.__version__, 'commit': commit, 'date': time.strftime('%Y-%m-%d %H:%M')}
+
+
+def markdown(result):
+  m = result['machine']
+  lines = [f"# Benchmark suite ({m['date']}, commit {m['commit']})", '',
+           f"Machine: {m['cpu']}, {m['cores']} cores, devices {', '.join(m['devices'])}, "
+           f"JAX {m['jax']}.", '',
+           f"Limit measured in the same run: 2048^2 float32 matmul "
+           f"{result['limits']['matmul_2048_gflops']:.0f} GFLOP/s; 65536x256 by 256x256 layer "
+           f"{result['limits']['layer_65536x256x256_gflops']:.0f} GFLOP/s.", '',
+           '| setting | rays x samples x levels | ms/step | rays/s | samples/s | MLP TFLOP/step '
+           '| achieved GFLOP/s | step / MLP-only | peak RSS GB |', '|' + '---|' * 9]
+  for r in result['steps']:
+    lines.append(f"| {r['setting']} | {r['rays']} x {r['samples_per_level']} x {r['levels']} | "
+                 f"{r['ms_per_step']:.0f} | {r['rays_per_s']:.0f} | {r['samples_per_s']:.0f} | "
+                 f"{r['mlp_tflop_per_step']:.3f} | {r['achieved_gflops']:.0f} | "
+                 f"{r['step_over_mlp_only']:.3f} | {r['peak_rss_gb']:.2f} |")
+  lines += [''] + [f'- {k}: {v:.4f}' if isinstance(v, float) else f'- {k}: {v}'
+                   for k, v in result['derived'].items()]
+  return '\n'.join(lines) + '\n'
+
+
+def derived(steps, render):
+  by = {r['setting']: r for r in steps}
+  out = {'render_rays_per_s_chunk4096': render['render_rays_per_s']}
+  ref = by.get('release_ref_1024x64')
+  if ref and 'release_ref_1024x64_mipnerf' in by:
+    out['freenerf_over_mipnerf_step_time'] = (ref['ms_per_step'] /
+                                              by['release_ref_1024x64_mipnerf']['ms_per_step'])
+  if ref and 'release_ref_1024x64_bf16' in by:
+    out['bf16_speedup'] = ref['ms_per_step'] / by['release_ref_1024x64_bf16']['ms_per_step']
+  if ref and 'release_ref_1024x64_remat' in by:
+    out['remat_time_cost'] = by['release_ref_1024x64_remat']['ms_per_step'] / ref['ms_per_step']
+  return out
+
+
+def main():
+  parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+  parser.add_argument('--quick', action='store_true', help='two tiny settings (smoke check)')
+  parser.add_argument('--steps', type=int, default=3, help='timed steps per setting')
+  parser.add_argument('--out-dir', default=os.path.join(ROOT, 'benchmarks', 'results'))
+  parser.add_argument('--child', nargs='+', help=argparse.SUPPRESS)
+  args = parser.parse_args()
+  if args.child:
+    kind = args.child[0]
+    result = {'step': lambda: measure_step(args.child[1], int(args.child[2])),
+              'matmul': measure_matmul, 'render': measure_render}[kind]()
+    print(json.dumps(result))
+    return
+  names = list(QUICK) if args.quick else list(SETTINGS)
+  steps_arg = '1' if args.quick else str(args.steps)
+  result = {'machine': machine_info(), 'limits': run_child(['--child', 'matmul'])}
+  result['steps'] = []
+  for name in names:
+    print(f'measuring {name} ...', flush=True)
+    result['steps'].append(run_child(['--child', 'step', name, steps_arg]))
+  result['render'] = run_child(['--child', 'render']) if not args.quick else {
+      'render_rays_per_s': float('nan')}
+  result['derived'] = derived(result['steps'], result['render'])
+  os.makedirs(args.out_dir, exist_ok=True)
+  with open(os.path.join(args.out_dir, 'suite.json'), 'w') as f:
+    json.dump(result, f, indent=2)
+  text = markdown(result)
+  with open(os.path.join(args.out_dir, 'suite.md'), 'w') as f:
+    f.write(text)
+  print(text)
+
+
+if __name__ == '__main__':
+  main()
