@@ -142,7 +142,7 @@ def evaluate(config):
   """Renders and scores every test view; returns the mean metrics."""
   lpips_fn = make_lpips_fn(config)
   views = experiment.load_views(config, 'test')
-  model = experiment.build_model()
+  model = experiment.build_model(config)
   state = experiment.restore_state(config, model, views)
   pseudo_depths = (None if config.pseudo_depth_dir is None else
                    load_pseudo_depths(config.pseudo_depth_dir, views))

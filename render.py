@@ -75,7 +75,7 @@ def preview(views, factor):
 
 def render_run(config, views, normals, desc='render'):
   """(checkpoint step, iterator over the views' render outputs) of config.checkpoint_dir."""
-  model = experiment.build_model()
+  model = experiment.build_model(config)
   state = experiment.restore_state(config, model, views)
   step = int(state.step)
   render_fn = render_utils.make_render_fn(model, config, compute_normals=normals)

@@ -27,11 +27,34 @@ def log_test_render(logger, render_fn, state, test_views, config, step):
   logger.image(step, 'test/acc', out['acc'])
 
 
+class WallClock:
+  """Config.max_train_seconds: training time counted from the end of the first (compiling) step.
+
+  While a budget is set, every step waits for the device (block_until_ready), so the time
+  measured is the time computed, not the time dispatched.
+  """
+  now = staticmethod(time.perf_counter)
+
+  def __init__(self, max_seconds):
+    self.max_seconds = max_seconds
+    self.start = None
+
+  def expired(self, state, first):
+    """True once the budget is spent after `state`'s step (`first`: the step that compiled)."""
+    if self.max_seconds is None:
+      return False
+    jax.block_until_ready(state.step)
+    if first or self.start is None:
+      self.start = self.now()
+      return False
+    return self.now() - self.start >= self.max_seconds
+
+
 def train(config):
-  """Runs (or resumes) training to config.max_steps."""
+  """Runs (or resumes) training to config.max_steps (or Config.max_train_seconds)."""
   train_views = experiment.load_views(config, 'train')
   test_views = experiment.load_views(config, 'test') if config.visualize_every else None
-  model = experiment.build_model()
+  model = experiment.build_model(config)
   checkpointer = checkpoints.Checkpointer(config.checkpoint_dir, config.max_checkpoints)
   state = experiment.fresh_state(model, config, train_views)
   restored = checkpointer.restore_latest(state)
@@ -41,19 +64,28 @@ def train(config):
     print(f'Resuming from step {start} ({checkpointer.directory}).')
   logging_utils.save_gin_config(config.checkpoint_dir)
   logger = logging_utils.SummaryLogger(config.checkpoint_dir)
-  step_fn = train_utils.make_train_step(model, config)
+  patch_camera, pose_pool = experiment.patch_setup(config, train_views)
+  pose_pool = None if pose_pool is None else jax.device_put(pose_pool)
+  step_fn = train_utils.make_train_step(model, config, patch_camera)
   if not config.debug_disable_jit:
     step_fn = jax.jit(step_fn, donate_argnums=0)
   render_fn = render_utils.make_render_fn(model, config)
   # The batch stream depends on (seed, resume step), so a resumed run is reproducible.
   sampler = datasets.BatchSampler(datasets.RayDataset.from_views(train_views), config.batch_size,
-                                  config.batching, seed=[config.seed, start])
+                                  config.batching, seed=[config.seed, start],
+                                  precrop_steps=config.precrop_steps,
+                                  precrop_fraction=config.precrop_fraction, start_step=start)
   bar = tqdm.tqdm(total=config.max_steps, initial=start, desc='train', dynamic_ncols=True)
   last_time, last_step = time.time(), start
+  clock = WallClock(config.max_train_seconds)
   with datasets.prefetch(sampler, depth=3, put_fn=jax.device_put) as batches:
     for step in range(start + 1, config.max_steps + 1):
-      state, stats = step_fn(state, next(batches))
-      if step % config.print_every == 0 or step == config.max_steps:
+      state, stats = step_fn(state, next(batches), pose_pool)
+      out_of_time = clock.expired(state, first=step == start + 1)
+      if out_of_time:
+        print(f'Stopping at step {step}: Config.max_train_seconds = {config.max_train_seconds} '
+              'reached.')
+      if step % config.print_every == 0 or step == config.max_steps or out_of_time:
         stats = jax.device_get(stats)  # The only host sync: every print_every steps.
         elapsed = time.time() - last_time
         rays_per_s = (step - last_step) * config.batch_size / max(elapsed, 1e-9)
@@ -63,10 +95,12 @@ def train(config):
                         rays_s=f'{rays_per_s:.0f}')
         bar.update(step - last_step)
         last_time, last_step = time.time(), step
-      if step % config.checkpoint_every == 0 or step == config.max_steps:
+      if step % config.checkpoint_every == 0 or step == config.max_steps or out_of_time:
         checkpointer.save(state)
       if config.visualize_every and step % config.visualize_every == 0:
         log_test_render(logger, render_fn, state, test_views, config, step)
+      if out_of_time:
+        break
   bar.close()
   checkpointer.close()
   logger.close()

@@ -6,6 +6,7 @@ from typing import Optional, Tuple
 import gin
 
 from internal import models  # noqa: F401  (registers the model configurables before parsing)
+from internal import nerf_model  # noqa: F401  (registers NerfModel before parsing)
 
 
 class ConfigError(ValueError):
@@ -15,7 +16,10 @@ class ConfigError(ValueError):
 @gin.configurable
 @dataclasses.dataclass
 class Config:
-  """Every experiment setting outside the model's own (those live on MipNerfModel / MLP)."""
+  """Every experiment setting outside the model's own (those live on MipNerfModel / NerfModel /
+  MLP)."""
+  # Model.
+  model: str = 'mipnerf'  # 'mipnerf' (MipNerfModel) or 'nerf' (NerfModel, separate coarse/fine).
   # Data.
   dataset_loader: str = 'blender'  # Which loader reads `data_dir`.
   data_dir: Optional[str] = None  # Scene folder.
@@ -34,9 +38,17 @@ class Config:
   llff_hold: Optional[int] = None  # LLFF: every n-th image is a test view (None: splits.json, 8).
   batching: str = 'single_image'  # 'single_image' (each batch from one image) or 'all_images'.
   batch_size: int = 4096  # Rays per train step (global, across devices).
+  precrop_steps: int = 0  # NeRF: the first n steps draw rays only from a centre crop of each image.
+  precrop_fraction: float = 0.5  # Side of that crop as a fraction of the image side (NeRF: 0.5).
   render_chunk_size: int = 4096  # Rays per forward pass when rendering full images.
   # Optimization.
   max_steps: int = 44000  # Train steps; steps count from 1.
+  max_train_seconds: Optional[float] = None  # Stop (and checkpoint) after this wall time of
+  #   training, counted from the end of the first (compiling) step; None: run to max_steps.
+  lr_schedule: str = 'log_linear'  # 'log_linear' (mip-NeRF: lr_init -> lr_final over max_steps)
+  #   or 'exponential' (NeRF: lr_init * lr_decay_rate^(step / lr_decay_steps)).
+  lr_decay_rate: float = 0.1  # 'exponential': factor per lr_decay_steps steps.
+  lr_decay_steps: int = 500000  # 'exponential': steps over which the rate falls by lr_decay_rate.
   lr_init: float = 2e-3  # Learning rate at step 0 (before warm-up scaling).
   lr_final: float = 2e-5  # Learning rate at max_steps.
   lr_delay_steps: int = 512  # Warm-up length.
@@ -51,7 +63,8 @@ class Config:
   coarse_loss_mult: float = 0.1  # Weight of the coarse level's colour loss.
   # FreeNeRF frequency regularization.
   freq_reg: bool = True  # False: all-ones masks (plain mip-NeRF).
-  freq_reg_mode: str = 'paper'  # 'paper', 'release_jax' or 'fixed' (see freq_reg.py).
+  freq_reg_mode: str = 'paper'  # 'paper', 'release_jax', 'release_torch', 'fixed' or
+  #   'windowed_cosine' (see freq_reg.py).
   freq_reg_end_ratio: Optional[float] = 0.9  # T_reg as a fraction of max_steps...
   freq_reg_end_steps: Optional[int] = None  # ... or in steps (set the ratio to None).
   freq_reg_fixed_ratio: Optional[float] = None  # Visible fraction for mode 'fixed'.
@@ -60,6 +73,20 @@ class Config:
   occ_reg_range: int = 10  # M: samples nearest the camera that are penalized.
   occ_wb_prior: bool = False  # DTU's black/white background prior.
   occ_wb_range: int = 15  # Samples the background prior looks at.
+  # mip-NeRF 360's distortion loss (an ablation; on the last level, t normalized to [0, 1] per ray).
+  distortion_mult: float = 0.0  # Weight of the distortion loss (0 disables).
+  # RegNeRF: depth smoothness on patches of random unobserved poses, and sample-space annealing.
+  depth_tv_mult: float = 0.0  # Weight of the depth smoothness loss at step 0 (0 disables it).
+  depth_tv_mult_final: Optional[float] = None  # Weight from depth_tv_anneal_steps on (log-linear
+  #   from depth_tv_mult); None keeps depth_tv_mult throughout.
+  depth_tv_anneal_steps: int = 0  # Length of that anneal in steps (RegNeRF DTU: 512).
+  patch_size: int = 8  # Side of the square pixel patches rendered from random poses.
+  patch_batch_size: int = 64  # Patches per train step (each patch_size^2 rays).
+  random_pose_pool_size: int = 10000  # Random poses drawn once on the host (seeded by seed).
+  anneal_near_far_steps: int = 0  # Sample-space annealing length N in steps (0 disables; RegNeRF
+  #   256): train rays use the fraction eta = min(max(step / N, f), 1) of [near, far] about its
+  #   middle (RegNeRF's rule: eta stays f until step f N, then widens linearly to 1 at step N).
+  anneal_near_far_fraction: float = 0.5  # f: the fraction of [near, far] kept at the start.
   # Evaluation (eval.py).
   compute_lpips: bool = True  # Score LPIPS (VGG16, v0.1 lins) and the Average error per test view.
   lpips_input_range: str = 'standard'  # 'standard' (images -> [-1, 1]) or 'released' ([0, 1]).

@@ -397,28 +397,56 @@ class RayDataset:
 BATCHING_MODES = ('single_image', 'all_images')
 
 
+def centre_crop_pixels(h, w, fraction):
+  """Flat pixel indices [n] (row-major) of the centre crop NeRF's precrop samples from: rows
+  [h // 2 - dh, h // 2 + dh) with dh = max(1, int(h // 2 * fraction)), and likewise columns."""
+  if not 0 < fraction <= 1:
+    raise ValueError(f'precrop_fraction must be in (0, 1], got {fraction}')
+  dh, dw = max(1, int(h // 2 * fraction)), max(1, int(w // 2 * fraction))
+  rows = np.arange(max(0, h // 2 - dh), min(h, h // 2 + dh))
+  cols = np.arange(max(0, w // 2 - dw), min(w, w // 2 + dw))
+  return (rows[:, None] * w + cols[None, :]).reshape(-1)
+
+
 class BatchSampler:
   """An endless iterator of random `Batch`es of exactly `batch_size` rays (with replacement).
 
   Modes: 'single_image' draws every batch from one randomly chosen image (RegNeRF's default);
   'all_images' draws rays uniformly from every image. The sampler owns its numpy Generator, so a
-  seed fixes the whole sequence.
+  seed fixes the whole sequence. With `precrop_steps` (NeRF), the batches of train steps
+  start_step + 1 .. precrop_steps draw only pixels of the centre crop of each image
+  (`centre_crop_pixels`); the sampler counts the batches it made, so prefetching does not matter.
   """
 
-  def __init__(self, dataset, batch_size, mode='single_image', seed=0):
+  def __init__(self, dataset, batch_size, mode='single_image', seed=0, precrop_steps=0,
+               precrop_fraction=0.5, start_step=0):
     if mode not in BATCHING_MODES:
       raise ValueError(f'batching mode {mode!r}; use one of {BATCHING_MODES}')
     if batch_size < 1:
       raise ValueError(f'batch_size must be positive, got {batch_size}')
     self.dataset, self.batch_size, self.mode = dataset, batch_size, mode
     self._rng = np.random.default_rng(seed)
+    self.precrop_steps = precrop_steps
+    self._crop = (centre_crop_pixels(dataset.h, dataset.w, precrop_fraction)
+                  if precrop_steps > 0 else None)
+    self.step = start_step  # the train step of the last batch made
+
+  def _pixels(self, size):
+    """Pixel indices within an image [size]: anywhere, or in the centre crop while precropping."""
+    if self._crop is not None and self.step <= self.precrop_steps:
+      return self._crop[self._rng.integers(0, len(self._crop), size)]
+    return self._rng.integers(0, self.dataset.pixels_per_image, size)
 
   def sample_indices(self):
-    """Flat row indices [batch_size] of the next batch."""
+    """Flat row indices [batch_size] of the next batch (the batch of train step self.step + 1)."""
     data, size = self.dataset, self.batch_size
+    self.step += 1
     if self.mode == 'single_image':
       image = self._rng.integers(data.num_images)
-      return image * data.pixels_per_image + self._rng.integers(0, data.pixels_per_image, size)
+      return image * data.pixels_per_image + self._pixels(size)
+    if self._crop is not None and self.step <= self.precrop_steps:
+      return self._rng.integers(0, data.num_images, size) * data.pixels_per_image + self._pixels(
+          size)
     return self._rng.integers(0, data.num_images * data.pixels_per_image, size)
 
   def __iter__(self):

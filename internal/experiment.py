@@ -14,6 +14,8 @@ from internal import datasets
 from internal import dtu
 from internal import llff
 from internal import models
+from internal import nerf_model
+from internal import random_poses
 from internal import render_config  # noqa: F401  (registers RenderConfig before gin parses)
 from internal import train_utils
 from internal.synthetic import scenes as synthetic_scenes
@@ -122,9 +124,29 @@ def ensure_synthetic_scene(config):
                                 config.synthetic_res, fmt=config.dataset_loader, **kwargs)
 
 
-def build_model():
-  """The gin-configured model."""
-  return models.MipNerfModel()
+# Config.model -> the gin-configurable model class.
+MODELS = {'mipnerf': models.MipNerfModel, 'nerf': nerf_model.NerfModel}
+
+
+def build_model(config=None):
+  """The gin-configured model of Config.model (MipNerfModel when no config is given)."""
+  name = 'mipnerf' if config is None else config.model
+  if name not in MODELS:
+    sys.exit(f'error: Config.model = {name!r} is unknown; use one of {sorted(MODELS)}.')
+  return MODELS[name]()
+
+
+def patch_setup(config, train_views):
+  """(PatchCamera, pose pool [M, 4, 4] float32) for RegNeRF's patches, or (None, None) when
+  Config.depth_tv_mult is 0. The pool is drawn once, seeded by Config.seed."""
+  if config.depth_tv_mult <= 0:
+    return None, None
+  try:
+    pool = random_poses.pose_pool(config.dataset_loader, train_views,
+                                  config.random_pose_pool_size, config.seed)
+  except ValueError as e:
+    sys.exit(f'error: {e}')
+  return random_poses.PatchCamera.from_views(train_views), pool
 
 
 def example_rays(views):
@@ -134,7 +156,9 @@ def example_rays(views):
 
 
 def fresh_state(model, config, views):
-  return train_utils.create_train_state(model, config, example_rays(views))
+  """A fresh TrainState, initialized under jit (eager init compiles every small op: ~5x slower)."""
+  create = jax.jit(lambda rays: train_utils.create_train_state(model, config, rays))
+  return create(example_rays(views))
 
 
 def restore_state(config, model, views, require=True):

@@ -10,14 +10,25 @@ encoding's `band_ids` (see encoding.py). Modes:
     mip-NeRF's [x, sines, cosines] layout this reveals every sine before any cosine.
   - 'fixed': the lowest `fixed_ratio` of the encoding's dims (enc[int(D * ratio):] = 0) for the whole
     of training (the ablation of Fig. 2 / A.1); the off dims are exactly 0, as in the release.
-While regularizing (t < T) the 'paper' and 'release_jax' masks are clipped to [1e-8, 1 - 1e-8]
-(the upper clip rounds to 1.0 in float32, as in the release); from t >= T on they are all ones.
+  - 'release_torch': the released PyTorch (NeRF / DietNeRF) code's stepping, which is the same
+    3-dim block rule as 'release_jax' (one function, two names). Over NeRF's 'by_band' layout
+    [x, sin b0, cos b0, sin b1, ...] it reveals the bands in order (the sine triple of a band one
+    block ahead of its cosine triple); precisely, it equals the 'paper' rule over half-bands
+    (sin k and cos k as consecutive bands, 2L of them) ending at T' = 2L / (2L + 1) T
+    (tests/freq_reg_test.py checks this at every step).
+  - 'windowed_cosine': BARF / Nerfies coarse-to-fine: band k has weight
+    (1 - cos(pi * clip(alpha - k, 0, 1))) / 2 with alpha = L * t / T, the same front as 'paper'
+    with a cosine ramp in place of the linear one.
+While regularizing (t < T) the 'paper', 'release_jax', 'release_torch' and 'windowed_cosine'
+masks are clipped to [1e-8, 1 - 1e-8] (the upper clip rounds to 1.0 in float32, as in the
+release; the same clip for all of them so that they compare on equal footing); from t >= T on
+they are all ones. The raw input (band id -1) is always visible.
 Everything is jnp on a traced `step`, so the mask changes every step without recompiling.
 """
 import numpy as np
 import jax.numpy as jnp
 
-MODES = ('paper', 'release_jax', 'fixed')
+MODES = ('paper', 'release_jax', 'release_torch', 'fixed', 'windowed_cosine')
 CLIP_LOW = 1e-8
 CLIP_HIGH = 1 - 1e-8
 
@@ -44,6 +55,20 @@ def band_visibility(step, end_step, num_bands):
   return jnp.clip(front - jnp.arange(num_bands, dtype=jnp.float32), 0.0, 1.0)
 
 
+def windowed_cosine_visibility(step, end_step, num_bands):
+  """'windowed_cosine' weight of each band at `step`, before clipping; [num_bands] in [0, 1]."""
+  ramp = band_visibility(step, end_step, num_bands)
+  return 0.5 * (1.0 - jnp.cos(jnp.pi * ramp))
+
+
+def _per_band(visibility_fn, step, end_step, band_ids):
+  """A band schedule mapped onto an encoding through its band ids (raw input always 1); [D]."""
+  size = band_ids.shape[0]
+  num_bands = int(band_ids.max()) + 1 if size else 0
+  visible = visibility_fn(step, end_step, max(num_bands, 1))
+  return jnp.where(band_ids < 0, 1.0, visible[np.maximum(band_ids, 0)])
+
+
 def _release_jax_mask(step, end_step, size):
   """The released code's 3-dim block stepping over a `size`-dim vector; [size]."""
   num_blocks = size / 3
@@ -66,7 +91,7 @@ def encoding_mask(step, end_step, band_ids, mode='paper', fixed_ratio=None):
 
   Args:
     step: scalar (int or traced array), the training step (steps count from 1).
-    end_step: python int T, the step from which the mask is all ones ('paper', 'release_jax').
+    end_step: python int T, the step from which the mask is all ones (all modes but 'fixed').
     band_ids: [D] int numpy array, band of every encoding dim, -1 for the raw input.
     mode: one of MODES.
     fixed_ratio: for 'fixed', the visible fraction of the D dims.
@@ -77,11 +102,11 @@ def encoding_mask(step, end_step, band_ids, mode='paper', fixed_ratio=None):
   band_ids = np.asarray(band_ids)
   size = band_ids.shape[0]
   if mode == 'paper':
-    num_bands = int(band_ids.max()) + 1 if size else 0
-    visible = band_visibility(step, end_step, max(num_bands, 1))
-    mask = jnp.where(band_ids < 0, 1.0, visible[np.maximum(band_ids, 0)])
+    return _clip_while_active(_per_band(band_visibility, step, end_step, band_ids), step, end_step)
+  if mode == 'windowed_cosine':
+    mask = _per_band(windowed_cosine_visibility, step, end_step, band_ids)
     return _clip_while_active(mask, step, end_step)
-  if mode == 'release_jax':
+  if mode in ('release_jax', 'release_torch'):
     return _clip_while_active(_release_jax_mask(step, end_step, size), step, end_step)
   if mode == 'fixed':
     if fixed_ratio is None or not 0 <= fixed_ratio <= 1:

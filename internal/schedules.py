@@ -1,4 +1,5 @@
-"""Learning-rate schedule of mip-NeRF / RegNeRF: log-linear decay with a reverse-cosine warm-up."""
+"""Step schedules: mip-NeRF / RegNeRF's log-linear learning rate with a reverse-cosine warm-up,
+NeRF's exponential decay, and a log-linear loss-weight anneal (RegNeRF's depth smoothness)."""
 import jax.numpy as jnp
 
 from internal import math_utils
@@ -27,3 +28,32 @@ def learning_rate(step, lr_init, lr_final, max_steps, lr_delay_steps=0, lr_delay
     warm = jnp.clip(step / lr_delay_steps, 0.0, 1.0)
     rate = rate * (lr_delay_mult + (1 - lr_delay_mult) * jnp.sin(0.5 * jnp.pi * warm))
   return rate
+
+
+def exponential_decay(step, lr_init, decay_rate, decay_steps, lr_delay_steps=0,
+                      lr_delay_mult=1.0):
+  """NeRF's learning rate: lr_init * decay_rate^(step / decay_steps) (no clipping at the end).
+
+  NeRF on Blender: 5e-4 * 0.1^(step / 500000). The optional warm-up is the same as in
+  `learning_rate` (0 steps in NeRF).
+
+  Returns:
+    scalar float32.
+  """
+  step = jnp.asarray(step, jnp.float32)
+  rate = lr_init * jnp.power(jnp.float32(decay_rate), step / decay_steps)
+  if lr_delay_steps > 0:
+    warm = jnp.clip(step / lr_delay_steps, 0.0, 1.0)
+    rate = rate * (lr_delay_mult + (1 - lr_delay_mult) * jnp.sin(0.5 * jnp.pi * warm))
+  return rate
+
+
+def log_linear_anneal(step, start, end, num_steps):
+  """A loss weight that moves log-linearly from `start` (step 0) to `end` (from num_steps on).
+
+  num_steps <= 0 gives `end` at every step. start, end > 0.
+  """
+  if num_steps <= 0:
+    return jnp.asarray(end, jnp.float32)
+  progress = jnp.clip(jnp.asarray(step, jnp.float32) / num_steps, 0.0, 1.0)
+  return math_utils.log_lerp(progress, start, end)

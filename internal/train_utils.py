@@ -1,4 +1,9 @@
-"""The training state and the jitted train step: losses, gradient clipping, Adam, NaN safety."""
+"""The training state and the jitted train step: losses, gradient clipping, Adam, NaN safety.
+
+Everything that depends on the step (frequency masks, learning rate, loss weights, the annealed
+near/far of the rays, the random patches) is computed inside the step from `state.step`, so the
+step compiles once.
+"""
 from typing import Any, Callable, Dict
 
 import flax.struct
@@ -9,7 +14,10 @@ import optax
 
 from internal import freq_reg
 from internal import losses
+from internal import random_poses
 from internal import schedules
+
+LR_SCHEDULES = ('log_linear', 'exponential')
 
 
 @flax.struct.dataclass
@@ -92,20 +100,81 @@ def _tree_all_finite(tree):
   return jnp.all(jnp.stack([jnp.all(jnp.isfinite(leaf)) for leaf in leaves]))
 
 
+def learning_rate(config, step):
+  """The learning rate of Config.lr_schedule at `step` (traced or python)."""
+  if config.lr_schedule == 'log_linear':
+    return schedules.learning_rate(step, config.lr_init, config.lr_final, config.max_steps,
+                                   config.lr_delay_steps, config.lr_delay_mult)
+  if config.lr_schedule == 'exponential':
+    return schedules.exponential_decay(step, config.lr_init, config.lr_decay_rate,
+                                       config.lr_decay_steps, config.lr_delay_steps,
+                                       config.lr_delay_mult)
+  raise ValueError(f'Config.lr_schedule = {config.lr_schedule!r} is unknown; use one of '
+                   f'{LR_SCHEDULES}.')
+
+
+def near_far_fraction(config, step):
+  """RegNeRF's sample-space annealing: the kept fraction eta = min(max(step / N, f), 1) of every
+  ray's [near, far] (about its middle); 1 when Config.anneal_near_far_steps is 0."""
+  if config.anneal_near_far_steps <= 0:
+    return jnp.ones((), jnp.float32)
+  progress = jnp.asarray(step, jnp.float32) / config.anneal_near_far_steps
+  return jnp.clip(jnp.maximum(progress, config.anneal_near_far_fraction), 0.0, 1.0)
+
+
+def anneal_rays(rays, fraction):
+  """Rays with near/far shrunk to `fraction` of [near, far] about its middle (exact at 1)."""
+  mid = 0.5 * (rays.near + rays.far)
+  half = 0.5 * (rays.far - rays.near) * fraction
+  full = fraction >= 1.0
+  return rays.replace(near=jnp.where(full, rays.near, mid - half),
+                      far=jnp.where(full, rays.far, mid + half))
+
+
+def depth_tv_weight(config, step):
+  """Weight of the depth smoothness loss at `step`: log-linear from depth_tv_mult to
+  depth_tv_mult_final over depth_tv_anneal_steps, or the constant depth_tv_mult."""
+  if config.depth_tv_mult_final is None:
+    return jnp.asarray(config.depth_tv_mult, jnp.float32)
+  return schedules.log_linear_anneal(step, config.depth_tv_mult, config.depth_tv_mult_final,
+                                     config.depth_tv_anneal_steps)
+
+
+def level_weights(num_levels, config):
+  """Loss weight of each level: coarse_loss_mult for all but the last, 1 for the last."""
+  return [config.coarse_loss_mult] * (num_levels - 1) + [1.0]
+
+
 def _compute_losses(outputs, batch, config):
   """Weighted total loss and its parts, from the per-level outputs of the model."""
   mses = [losses.color_mse(out['rgb'], batch.rgb, batch.rays.lossmult) for out in outputs]
-  color = config.coarse_loss_mult * sum(mses[:-1]) + mses[-1]
+  color = sum(w * mse for w, mse in zip(level_weights(len(mses), config), mses))
   last = outputs[-1]
   occ = losses.occlusion_loss(last['density'], last['sample_rgb'], config.occ_reg_range,
                               config.occ_wb_prior, config.occ_wb_range)
   total = color + config.occ_reg_mult * occ
-  stats = {'loss': total, 'loss_color': color, 'loss_occ': occ,
-           'loss_occ_weighted': config.occ_reg_mult * occ}
+  stats = {'loss_color': color, 'loss_occ': occ, 'loss_occ_weighted': config.occ_reg_mult * occ}
+  if config.distortion_mult > 0:
+    near, far = batch.rays.near, batch.rays.far
+    s_vals = (last['t_vals'] - near) / jnp.maximum(far - near, 1e-10)
+    distortion = losses.distortion_loss(s_vals, last['weights'])
+    total = total + config.distortion_mult * distortion
+    stats.update(loss_distortion=distortion,
+                 loss_distortion_weighted=config.distortion_mult * distortion)
+  stats['loss'] = total
   for level, mse in enumerate(mses):
     stats[f'mse_level{level}'] = mse
     stats[f'psnr_level{level}'] = losses.mse_to_psnr(mse)
   return total, stats
+
+
+def _depth_tv(patch_outputs, num_patches, config):
+  """The depth smoothness loss of every level's patch renders, with the levels' weights."""
+  p = config.patch_size
+  per_level = [losses.depth_tv_loss(out['distance'].reshape(num_patches, p, p),
+                                    out['acc'].reshape(num_patches, p, p))
+               for out in patch_outputs]
+  return sum(w * tv for w, tv in zip(level_weights(len(per_level), config), per_level))
 
 
 def _clip_gradients(grads, config):
@@ -120,32 +189,68 @@ def _clip_gradients(grads, config):
   return clipped, value_clipped
 
 
-def make_train_step(model, config) -> Callable:
-  """Builds the pure train step `(state, batch) -> (state, stats)`; jit it once.
+def make_train_step(model, config, patch_camera=None) -> Callable:
+  """Builds the pure train step `(state, batch, pose_pool=None) -> (state, stats)`; jit it once.
 
   The step's PRNG key is fold_in(key(seed), step), so resuming from a checkpoint repeats the exact
   random stream of an uninterrupted run.
+
+  With Config.depth_tv_mult > 0 (RegNeRF) the step also renders Config.patch_batch_size patches
+  of Config.patch_size^2 pixels from random poses: `pose_pool` [M, 4, 4] (drawn once on the host,
+  `random_poses.pose_pool`) is an argument, and the poses and patch corners are picked inside the
+  step with a key folded from the step's key; `patch_camera` (a `random_poses.PatchCamera`) is the
+  training views' camera model the patch rays share. Batch and patch rays both get the annealed
+  near/far of `near_far_fraction`.
   """
   optimizer = make_optimizer(config)
   base_key = jax.random.key(config.seed + 1)
+  use_patches = config.depth_tv_mult > 0
+  if use_patches and patch_camera is None:
+    raise ValueError('Config.depth_tv_mult > 0 needs random patches: pass make_train_step a '
+                     'patch_camera (random_poses.PatchCamera.from_views(train_views)).')
 
-  def train_step(state: TrainState, batch) -> (TrainState, Dict[str, jnp.ndarray]):
+  def apply(params, key, rays, point_mask, view_mask):
+    return model.apply({'params': params}, key, rays, randomized=True,
+                       white_background=config.white_background,
+                       point_mask=point_mask, view_mask=view_mask)
+
+  def train_step(state: TrainState, batch, pose_pool=None) -> (TrainState, Dict[str, jnp.ndarray]):
     step = state.step + 1
     key = jax.random.fold_in(base_key, step)
     point_mask, view_mask = frequency_masks(config, model, step)
+    fraction = near_far_fraction(config, step)
+    batch = batch.replace(rays=anneal_rays(batch.rays, fraction))
+    rays = batch.rays
+    if use_patches:
+      if pose_pool is None:
+        raise ValueError('Config.depth_tv_mult > 0: pass the train step a pose_pool '
+                         '(random_poses.pose_pool) as its third argument.')
+      patches = random_poses.sample_patches(jax.random.fold_in(key, 1), patch_camera, pose_pool,
+                                            config.patch_batch_size, config.patch_size)[0]
+      patches = jax.tree_util.tree_map(lambda x: x.reshape((-1, x.shape[-1])), patches)
+      # The patch rays are rendered in the same forward pass, after the batch's rays.
+      rays = jax.tree_util.tree_map(lambda a, b: jnp.concatenate([a, b]), rays,
+                                    anneal_rays(patches, fraction))
+      tv_mult = depth_tv_weight(config, step)
+    num_rays = batch.rgb.shape[0]
 
     def loss_fn(params):
-      outputs = model.apply({'params': params}, key, batch.rays, randomized=True,
-                            white_background=config.white_background,
-                            point_mask=point_mask, view_mask=view_mask)
-      return _compute_losses(outputs, batch, config)
+      outputs = apply(params, key, rays, point_mask, view_mask)
+      if not use_patches:
+        return _compute_losses(outputs, batch, config)
+      split = lambda part: [jax.tree_util.tree_map(part, out) for out in outputs]
+      total, stats = _compute_losses(split(lambda x: x[:num_rays]), batch, config)
+      tv = _depth_tv(split(lambda x: x[num_rays:]), config.patch_batch_size, config)
+      total = total + tv_mult * tv
+      stats.update(loss=total, loss_depth_tv=tv, loss_depth_tv_weighted=tv_mult * tv,
+                   depth_tv_mult=tv_mult)
+      return total, stats
 
     grads, stats = jax.grad(loss_fn, has_aux=True)(state.params)
     finite = _tree_all_finite(grads)
     clipped, value_clipped = _clip_gradients(grads, config)
     direction, opt_state = optimizer.update(clipped, state.opt_state, state.params)
-    lr = schedules.learning_rate(step, config.lr_init, config.lr_final, config.max_steps,
-                                 config.lr_delay_steps, config.lr_delay_mult)
+    lr = learning_rate(config, step)
     params = optax.apply_updates(state.params, jax.tree_util.tree_map(lambda d: -lr * d, direction))
     skip = jnp.logical_and(config.skip_nonfinite_updates, jnp.logical_not(finite))
     keep_old = lambda new, old: jax.tree_util.tree_map(lambda n, o: jnp.where(skip, o, n), new, old)
@@ -155,7 +260,7 @@ def make_train_step(model, config) -> Callable:
     stats.update(grad_norm=_tree_norm(grads), grad_norm_value_clipped=_tree_norm(value_clipped),
                  grad_norm_clipped=_tree_norm(clipped), grad_finite=finite.astype(jnp.float32),
                  learning_rate=lr, point_mask_mean=jnp.mean(point_mask),
-                 freq_reg_front=frequency_front(config, step),
+                 freq_reg_front=frequency_front(config, step), near_far_fraction=fraction,
                  skipped_updates=new_state.skipped_updates)
     return new_state, stats
 

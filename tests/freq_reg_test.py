@@ -210,3 +210,87 @@ def test_mask_is_float32_of_encoding_size():
     for mode, ratio in (('paper', None), ('release_jax', None), ('fixed', 0.3)):
       m = freq_reg.encoding_mask(5, T, ids, mode, ratio)
       assert m.shape == (size,) and m.dtype == jnp.float32
+
+
+def _windowed_cosine_closed_form(step, end_step, ids):
+  """BARF / Nerfies: (1 - cos(pi * clip(L t / T - k, 0, 1))) / 2, raw input 1, clipped to
+  [1e-8, 1 - 1e-8] while t < T, all ones from T on (float64)."""
+  ids = np.asarray(ids)
+  if step >= end_step:
+    return np.ones(len(ids))
+  num_bands = int(ids.max()) + 1
+  ramp = np.clip(num_bands * step / end_step - np.maximum(ids, 0), 0.0, 1.0)
+  mask = np.where(ids < 0, 1.0, 0.5 * (1.0 - np.cos(np.pi * ramp)))
+  return np.clip(mask, 1e-8, 1 - 1e-8)
+
+
+@pytest.mark.parametrize('layout', ['sin_then_cos', 'by_band'])
+@pytest.mark.parametrize('num_bands', [1, 4, 10, 16])
+def test_windowed_cosine_equals_its_closed_form_every_step(num_bands, layout):
+  ids = _ids(num_bands, True, layout)
+  got = masks(STEPS, T, ids, 'windowed_cosine')
+  for t in STEPS:
+    np.testing.assert_allclose(got[t], _windowed_cosine_closed_form(int(t), T, ids), rtol=0,
+                               atol=2e-6, err_msg=f'step {t}')
+  assert np.all(got[:, ids < 0] == 1.0) and np.all(got[T:] == 1.0)
+  # the same front as 'paper': a band is (partly) open exactly when it is in 'paper' mode
+  paper = masks(STEPS, T, ids, 'paper')
+  np.testing.assert_array_equal(got > 1e-7, paper > 1e-7)
+  assert np.all(np.diff(got, axis=0) >= 0)
+
+
+def test_windowed_cosine_without_identity_and_zero_schedule():
+  ids = _ids(4, False, 'by_band')
+  got = masks(STEPS, T, ids, 'windowed_cosine')
+  for t in STEPS:
+    np.testing.assert_allclose(got[t], _windowed_cosine_closed_form(int(t), T, ids), atol=2e-6)
+  assert np.all(masks(np.arange(3), 0, ids, 'windowed_cosine') == 1.0)
+
+
+def test_release_torch_is_the_release_jax_stepping():
+  for layout in ('sin_then_cos', 'by_band'):
+    ids = _ids(10, True, layout)
+    np.testing.assert_array_equal(masks(STEPS, T, ids, 'release_torch'),
+                                  masks(STEPS, T, ids, 'release_jax'))
+
+
+@pytest.mark.parametrize('num_bands', [4, 10, 16])
+def test_by_band_release_stepping_is_the_paper_rule_over_half_bands(num_bands):
+  """What is identical between the released 3-dim stepping over the by_band layout
+  [x, sin b0, cos b0, sin b1, ...] and the 'paper' rule.
+
+  With 2L + 1 blocks the release's block b is visible by clip((2L + 1) t / T + 1 - b, 0, 1). So at
+  EVERY step it equals the 'paper' rule applied to half-bands (sin k and cos k as the consecutive
+  bands 2k and 2k + 1, the raw input still always visible) with end step T' = 2L / (2L + 1) T
+  (from T' to T both are all ones). Against the 'paper' rule over whole bands (same T) the two
+  reveal the dims in the same order, each mask always a prefix of the vector (ones, at most one
+  partly open band or block, then 1e-8), but the release fully opens every dim earlier (band k
+  at t / T = (2k + 2) / (2L + 1) instead of (k + 1) / L), and its front is one 3-dim block
+  instead of a 6-dim band (so the cosines of the front band can lag the 'paper' ramp).
+  """
+  size = 3 + 6 * num_bands
+  end = (2 * num_bands + 1) * 3  # T' = 2L * 3 is an integer
+  end_half = 2 * num_bands * 3
+  steps = np.arange(end + 3)
+  ids = _ids(num_bands, True, 'by_band')
+  half_band_ids = np.concatenate([[-1] * 3, np.repeat(np.arange(2 * num_bands), 3)])
+  release = masks(steps, end, ids, 'release_torch')
+  paper_half = masks(steps, end_half, half_band_ids, 'paper')
+  # (to float32 rounding of the front pointer, which reaches 2L + 1 = 33: one ulp is 3.8e-6)
+  np.testing.assert_allclose(release, paper_half, rtol=0, atol=8e-6)
+  np.testing.assert_allclose(release, [ref.release_jax_mask(int(t), end, size) for t in steps],
+                             atol=8e-6)
+  paper = masks(steps, end, ids, 'paper')
+  for got in (release, paper):
+    assert np.all(np.diff(got, axis=1) <= 1e-7)  # non-increasing along the vector: a prefix
+    partly = (got > 1e-7) & (got < 1 - 1e-7)
+    assert np.all(partly.sum(axis=1) <= 6)
+  # the same order of reveal: the first step at which each dim is fully open is non-decreasing
+  # along the vector for both, and the release opens every dim no later than the paper rule
+  first_open = lambda m: np.argmax(m >= 1.0 - 1e-7, axis=0)
+  for got in (release, paper):
+    assert np.all(np.diff(first_open(got)) >= 0)
+  assert np.all(first_open(release) <= first_open(paper))
+  band = np.maximum(ids, 0)
+  np.testing.assert_array_equal(first_open(paper)[3:],
+                                np.ceil((band[3:] + 1) * end / num_bands - 1e-9).astype(int))

@@ -98,3 +98,63 @@ def test_occlusion_loss_gradient():
   _, mask = ref.occlusion_loss(density, sample_rgb, 10, True, 15)
   np.testing.assert_allclose(np.asarray(g_d), mask / density.size, rtol=1e-6)
   assert np.all(np.asarray(g_c) == 0)
+
+
+def _distortion_brute_force(t_vals, weights):
+  """The brief's formula as a literal double loop, float64, mean over rays."""
+  t, w = np.asarray(t_vals, np.float64), np.asarray(weights, np.float64)
+  total = 0.0
+  for tr, wr in zip(t.reshape(-1, t.shape[-1]), w.reshape(-1, w.shape[-1])):
+    mids = 0.5 * (tr[1:] + tr[:-1])
+    inter = sum(wr[i] * wr[j] * abs(mids[i] - mids[j]) for i in range(len(wr))
+                for j in range(len(wr)))
+    total += inter + sum(wr**2 * np.diff(tr)) / 3
+  return total / (t.size // t.shape[-1])
+
+
+def _random_rays(rng, shape, num_samples):
+  t = np.sort(rng.uniform(0, 1, shape + (num_samples + 1,)), axis=-1)
+  w = rng.uniform(size=shape + (num_samples,))
+  w = w / w.sum(-1, keepdims=True) * rng.uniform(0.2, 1.0, shape + (1,))
+  return t.astype(np.float32), w.astype(np.float32)
+
+
+@pytest.mark.parametrize('shape,num_samples', [((7,), 5), ((3, 4), 16), ((2,), 1)])
+def test_distortion_loss_equals_the_double_sum(shape, num_samples):
+  t, w = _random_rays(np.random.default_rng(num_samples), shape, num_samples)
+  got = float(jax.jit(losses.distortion_loss)(t, w))
+  assert got == pytest.approx(_distortion_brute_force(t, w), rel=2e-5)
+
+
+def test_distortion_loss_is_the_double_integral_of_the_step_function():
+  """Monte Carlo of int int w(s) w(u) |s - u| ds du for w(s) = w_i / (t_{i+1} - t_i) on
+  interval i: (sum w)^2 E|s - u| with s, u drawn independently from the normalized step density."""
+  rng = np.random.default_rng(3)
+  t, w = _random_rays(rng, (1,), 6)
+  t64, w64 = t[0].astype(np.float64), w[0].astype(np.float64)
+  n = 400_000
+  draw = lambda: (lambda i: rng.uniform(t64[i], t64[i + 1]))(
+      rng.choice(6, size=n, p=w64 / w64.sum()))
+  samples = np.abs(draw() - draw())
+  estimate = w64.sum()**2 * samples.mean()
+  stderr = w64.sum()**2 * samples.std() / np.sqrt(n)
+  got = float(losses.distortion_loss(t, w))
+  assert abs(got - estimate) < 4 * stderr, (got, estimate, stderr)
+
+
+def test_distortion_loss_special_cases_and_gradient():
+  # all weight in one interval of width d: only the intra term, w^2 d / 3
+  t = np.float32([[0.0, 0.2, 0.5, 1.0]])
+  w = np.float32([[0.0, 0.9, 0.0]])
+  assert float(losses.distortion_loss(t, w)) == pytest.approx(0.81 * 0.3 / 3, rel=1e-6)
+  # two point-like masses far apart: 2 w1 w2 |m1 - m2|
+  t = np.float32([[0.0, 1e-4, 0.9999, 1.0]])
+  w = np.float32([[0.5, 0.0, 0.5]])
+  assert float(losses.distortion_loss(t, w)) == pytest.approx(2 * 0.25 * 0.99995, rel=1e-4)
+  # zero weights: zero loss, finite gradient
+  zeros = np.zeros((2, 3), np.float32)
+  t = np.float32([[0, 1, 2, 3]] * 2)
+  assert float(losses.distortion_loss(t, zeros)) == 0.0
+  t, w = _random_rays(np.random.default_rng(5), (4,), 8)
+  g_t, g_w = jax.grad(losses.distortion_loss, argnums=(0, 1))(t, w)
+  assert np.all(np.isfinite(g_t)) and np.all(np.isfinite(g_w))

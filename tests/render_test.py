@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 import render
+from internal import camera
 from internal import camera_paths
 from internal import datasets
 from internal import render_config
@@ -160,7 +161,7 @@ def test_llff_spiral_uses_the_scene_bounds_not_ndc(tmp_path):
   views = llff.load_llff(str(tmp_path), 'train', factor=2)
   assert (views.near, views.far) == (0.0, 1.0)  # NDC rays: the path needs views.bounds.
   poses, _ = path_rays(views, 'llff')
-  centre = camera_paths.average_pose(views.c2w)
+  centre = camera.average_pose(views.c2w)
   near, far = float(views.bounds.min()), float(views.bounds.max())
   focus = centre[:3, 3] - camera_paths.focus_depth(near, far) * centre[:3, 2]
   np.testing.assert_allclose(axis_miss(poses, focus), 0.0, atol=1e-5)

@@ -1,0 +1,168 @@
+"""Tests of internal/random_poses.py: pose pools per dataset and P x P patch rays of valid cameras."""
+import functools
+
+import jax
+import numpy as np
+import pytest
+
+from internal import camera
+from internal import datasets
+from internal import random_poses
+from internal import render_utils
+
+P = 8
+
+
+def _views(kind):
+  """Tiny training views without files: three cameras of each dataset's geometry."""
+  common = dict(alphas=None, depths=None, names=('a', 'b', 'c'), ids=np.arange(3))
+  if kind == 'blender':
+    eyes = [[4.0, 0.0, 1.0], [0.0, 3.8, 1.8], [-2.0, -3.0, 1.5]]
+    c2w = np.stack([camera.look_at(e, [0.0, 0.0, 0.0]) for e in eyes])
+    return datasets.Views(images=np.zeros((3, 16, 16, 3), np.float32), c2w=c2w.astype(np.float32),
+                          focal=20.0, h=16, w=16, near=2.0, far=6.0, **common)
+  if kind == 'dtu':
+    focus = np.array([0.0, 0.0, -1.2])
+    eyes = [[-0.3, -0.1, 0.1], [0.6, 0.0, 0.0], [-0.7, 0.3, -0.1]]
+    c2w = np.stack([camera.look_at(e, focus, up=(0.0, 1.0, 0.0)) for e in eyes])
+    k = np.array([[30.0, 0.2, 15.2], [0.0, 32.0, 11.7], [0.0, 0.0, 1.0]])
+    intrinsics = np.stack([k, k * [[1.02], [0.98], [1.0]], k]).astype(np.float32)
+    return datasets.Views(images=np.zeros((3, 24, 32, 3), np.float32), c2w=c2w.astype(np.float32),
+                          focal=31.0, h=24, w=32, near=0.5, far=3.5, intrinsics=intrinsics,
+                          ray_kind='near_origin', **common)
+  focus = np.array([0.0, 0.0, -5.0])
+  eyes = [[-0.3, -0.2, 0.0], [0.05, 0.1, 0.01], [0.25, 0.1, -0.02]]
+  c2w = np.stack([camera.look_at(e, focus, up=(0.0, 1.0, 0.0)) for e in eyes])
+  return datasets.Views(images=np.zeros((3, 12, 16, 3), np.float32), c2w=c2w.astype(np.float32),
+                        focal=14.0, h=12, w=16, near=0.0, far=1.0, ray_kind='ndc',
+                        bounds=np.tile(np.float32([[1.3, 7.0]]), (3, 1)), **common)
+
+
+KINDS = ('blender', 'dtu', 'llff')
+
+
+@functools.lru_cache(maxsize=None)
+def _patches(kind, num_patches=6, pool_size=5):
+  views = _views(kind)
+  pool = random_poses.pose_pool(kind, views, pool_size, seed=3)
+  cam = random_poses.PatchCamera.from_views(views)
+  fn = jax.jit(lambda key, pool: random_poses.sample_patches(key, cam, pool, num_patches, P))
+  rays, index, rows0, cols0 = jax.device_get(fn(jax.random.key(1), pool))
+  return views, pool, rays, index, rows0, cols0
+
+
+def _axis_miss(c2w, point):
+  """Distance [N] of `point` from the optical axes of cameras c2w [N, 4, 4]."""
+  rel = point - c2w[:, :3, 3]
+  forward = -c2w[:, :3, 2]
+  return np.linalg.norm(np.cross(rel, forward), axis=-1)
+
+
+@pytest.mark.parametrize('kind', KINDS)
+def test_patch_rays_equal_the_image_rays_of_their_pixels(kind):
+  """Every patch is the P x P pixel block (rows0 + a, cols0 + b) of the image that
+  datasets.image_rays makes for its pose: origins, directions, viewdirs, radii, near, far."""
+  views, pool, rays, index, rows0, cols0 = _patches(kind)
+  assert rays.origins.shape == (6, P, P, 3) and rays.radii.shape == (6, P, P, 1)
+  assert np.all((rows0 >= 0) & (rows0 <= views.h - P) & (cols0 >= 0) & (cols0 <= views.w - P))
+  for n in range(len(index)):
+    full = datasets.image_rays(render_utils.views_with_cameras(views, pool[index[n]][None]), 0)
+    block = (slice(rows0[n], rows0[n] + P), slice(cols0[n], cols0[n] + P))
+    for field in ('origins', 'directions', 'viewdirs', 'radii', 'near', 'far', 'lossmult'):
+      np.testing.assert_allclose(getattr(rays, field)[n], getattr(full, field)[block], rtol=2e-5,
+                                 atol=2e-6, err_msg=f'{kind} patch {n} {field}')
+
+
+def _pixel_coordinates(views, c2w, world_directions):
+  """Continuous pixel coordinates [..., 2] (x, y) of world directions seen by camera c2w."""
+  k = random_poses.PatchCamera.from_views(views).intrinsics
+  local = world_directions.astype(np.float64) @ c2w[:3, :3].astype(np.float64)
+  opencv = local * np.array([1.0, -1.0, -1.0])
+  pixels = opencv @ k.T
+  return pixels[..., :2] / pixels[..., 2:]
+
+
+@pytest.mark.parametrize('kind', KINDS)
+def test_patches_are_contiguous_pixel_grids_of_one_camera(kind):
+  views, pool, rays, index, rows0, cols0 = _patches(kind)
+  # LLFF feeds the world directions as viewdirs; its `directions` are NDC.
+  world = rays.viewdirs if kind == 'llff' else rays.directions
+  for n in range(len(index)):
+    c2w = pool[index[n]]
+    xy = _pixel_coordinates(views, c2w, world[n])
+    # Neighbouring rays differ by exactly one pixel step, starting at the patch corner.
+    np.testing.assert_allclose(np.diff(xy, axis=1), np.broadcast_to([1.0, 0.0], (P, P - 1, 2)),
+                               atol=2e-4)
+    np.testing.assert_allclose(np.diff(xy, axis=0), np.broadcast_to([0.0, 1.0], (P - 1, P, 2)),
+                               atol=2e-4)
+    np.testing.assert_allclose(xy[0, 0], [cols0[n] + 0.5, rows0[n] + 0.5], atol=2e-4)
+    position = c2w[:3, 3].astype(np.float64)
+    if kind == 'blender':  # every ray starts at the camera
+      np.testing.assert_allclose(rays.origins[n], np.broadcast_to(position, (P, P, 3)), atol=1e-6)
+      continue
+    if kind == 'dtu':  # on its camera ray, moved onto the plane z = 0
+      points = rays.origins[n].astype(np.float64)
+      np.testing.assert_allclose(points[..., 2], 0.0, atol=1e-6)
+    else:  # NDC origins are the world points where the camera rays cross z = -1
+      points = camera.ndc_to_world(rays.origins[n], views.focal, views.w, views.h, near=1.0)
+      np.testing.assert_allclose(points[..., 2], -1.0, atol=1e-5)
+    unit = world[n] / np.linalg.norm(world[n], axis=-1, keepdims=True)
+    miss = np.linalg.norm(np.cross(points - position, unit), axis=-1)
+    assert miss.max() < 1e-5, (kind, miss.max())
+
+
+def test_blender_poses_on_the_upper_sphere_looking_at_the_origin():
+  views = _views('blender')
+  pool = random_poses.pose_pool('blender', views, 200, seed=0).astype(np.float64)
+  radius = np.linalg.norm(views.c2w[:, :3, 3], axis=-1).mean()
+  np.testing.assert_allclose(np.linalg.norm(pool[:, :3, 3], axis=-1), radius, rtol=1e-6)
+  assert np.all(pool[:, 2, 3] >= 0) and pool[:, 2, 3].max() > 0.8 * radius
+  assert np.all(_axis_miss(pool, np.zeros(3)) < 1e-5)
+  np.testing.assert_allclose(np.linalg.det(pool[:, :3, :3]), 1.0, atol=1e-5)
+
+
+def test_dtu_poses_on_the_cap_of_the_training_cameras():
+  views = _views('dtu')
+  centre = random_poses.scene_centre(views)
+  c2w = views.c2w.astype(np.float64)
+  assert _axis_miss(c2w, centre).max() < 1e-5  # these cameras all look at one point
+  pool = random_poses.pose_pool('dtu', views, 300, seed=0).astype(np.float64)
+  offsets = c2w[:, :3, 3] - centre
+  radius = np.linalg.norm(offsets, axis=-1).mean()
+  np.testing.assert_allclose(np.linalg.norm(pool[:, :3, 3] - centre, axis=-1), radius, rtol=1e-5)
+  axis = offsets.mean(0) / np.linalg.norm(offsets.mean(0))
+  train_angle = np.arccos(offsets @ axis / np.linalg.norm(offsets, axis=-1)).max()
+  rel = pool[:, :3, 3] - centre
+  angles = np.arccos(np.clip(rel @ axis / np.linalg.norm(rel, axis=-1), -1, 1))
+  assert angles.max() <= train_angle + 1e-6 and angles.max() > 0.8 * train_angle
+  assert np.all(_axis_miss(pool, centre) < 1e-5)
+  # up stays close to the training cameras' up (no rolled cameras)
+  assert np.all(pool[:, :3, 1] @ c2w[:, :3, 1].mean(0) > 0.5)
+
+
+def test_llff_poses_within_the_spread_looking_at_the_focus():
+  views = _views('llff')
+  pool = random_poses.pose_pool('llff', views, 300, seed=0).astype(np.float64)
+  c2w = views.c2w.astype(np.float64)
+  centre = camera.average_pose(c2w)
+  local = (c2w[:, :3, 3] - centre[:3, 3]) @ centre[:3, :3]
+  spread = np.abs(local).max(0)
+  pool_local = (pool[:, :3, 3] - centre[:3, 3]) @ centre[:3, :3]
+  assert np.all(np.abs(pool_local) <= spread + 1e-6)
+  assert np.all(np.abs(pool_local).max(0) > 0.8 * spread)
+  depth = 1.0 / (0.25 / 1.3 + 0.75 / 7.0)
+  focus = centre[:3, 3] - depth * centre[:3, 2]
+  assert np.all(_axis_miss(pool, focus) < 1e-4)
+  assert np.all(pool[:, 2, 2] > 0.9)  # still forward-facing (looking along -z)
+
+
+def test_pools_are_seeded_and_checked():
+  views = _views('dtu')
+  a = random_poses.pose_pool('dtu', views, 10, seed=4)
+  np.testing.assert_array_equal(a, random_poses.pose_pool('dtu', views, 10, seed=4))
+  assert not np.array_equal(a, random_poses.pose_pool('dtu', views, 10, seed=5))
+  with pytest.raises(ValueError, match="loader 'nope'"):
+    random_poses.pose_pool('nope', views, 10)
+  with pytest.raises(ValueError, match='patch_size 40'):
+    random_poses.sample_patches(jax.random.key(0), random_poses.PatchCamera.from_views(views),
+                                a, 2, 40)

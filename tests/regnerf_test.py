@@ -1,0 +1,206 @@
+"""Tests of RegNeRF's pieces: the depth smoothness loss, its weight schedule, sample-space
+annealing of near/far, and the train step that renders patches of random poses."""
+import gin
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from internal import configs
+from internal import losses
+from internal import models
+from internal import random_poses
+from internal import train_utils
+from internal.rays import Rays
+from internal.synthetic import scenes
+from internal.synthetic import writers
+from tests import random_poses_test
+from tests import tiny_runs
+from tests import train_utils_test
+
+_tv = jax.jit(losses.depth_tv_loss)
+
+
+def test_depth_tv_is_zero_on_a_plane_of_constant_depth():
+  rng = np.random.default_rng(0)
+  depth = np.full((3, 8, 8), 2.7, np.float32)
+  acc = rng.uniform(size=(3, 8, 8)).astype(np.float32)
+  assert float(_tv(depth, acc)) == 0.0
+
+
+@pytest.mark.parametrize('a,b,c', [(0.3, -0.1, 1.0), (1.0, 2.0, 0.5), (0.0, 0.25, 0.9)])
+def test_depth_tv_on_a_ramp(a, b, c):
+  """d = a i + b j with opacity c everywhere: every vertical pair costs c^2 a^2, every horizontal
+  one c^2 b^2, so the loss is c^2 (a^2 + b^2)."""
+  i, j = np.meshgrid(np.arange(8), np.arange(8), indexing='ij')
+  depth = np.stack([1.0 + a * i + b * j] * 2).astype(np.float32)
+  acc = np.full(depth.shape, c, np.float32)
+  assert float(_tv(depth, acc)) == pytest.approx(c**2 * (a**2 + b**2), rel=1e-5, abs=1e-7)
+
+
+def test_depth_tv_hand_computed_small_patch():
+  """A 2 x 2 patch: pairs (0,0)-(0,1), (1,0)-(1,1) horizontal; (0,0)-(1,0), (0,1)-(1,1) vertical."""
+  depth = np.float32([[[1.0, 2.0], [4.0, 3.0]]])
+  acc = np.float32([[[1.0, 0.5], [0.2, 1.0]]])
+  horizontal = (1.0 * 0.5 * 1.0 + 0.2 * 1.0 * 1.0) / 2
+  vertical = (1.0 * 0.2 * 9.0 + 0.5 * 1.0 * 1.0) / 2
+  assert float(_tv(depth, acc)) == pytest.approx(horizontal + vertical, rel=1e-6)
+
+
+def test_depth_tv_weight_has_no_gradient_but_depth_has():
+  rng = np.random.default_rng(1)
+  depth = rng.uniform(1, 3, (2, 8, 8)).astype(np.float32)
+  acc = rng.uniform(size=(2, 8, 8)).astype(np.float32)
+  g_depth, g_acc = jax.grad(losses.depth_tv_loss, argnums=(0, 1))(depth, acc)
+  assert np.all(np.asarray(g_acc) == 0.0) and np.abs(np.asarray(g_depth)).max() > 0
+
+
+def _config(**overrides):
+  gin.clear_config()
+  return configs.Config(**overrides)
+
+
+def test_depth_tv_weight_anneals_log_linearly_from_400_to_0_1_over_512_steps():
+  config = _config(depth_tv_mult=400.0, depth_tv_mult_final=0.1, depth_tv_anneal_steps=512)
+  weight = jax.jit(lambda s: train_utils.depth_tv_weight(config, s))
+  assert float(weight(0)) == pytest.approx(400.0, rel=1e-6)
+  assert float(weight(256)) == pytest.approx(np.sqrt(400.0 * 0.1), rel=1e-5)
+  assert float(weight(128)) == pytest.approx(400.0 * (0.1 / 400.0)**0.25, rel=1e-5)
+  for step in (512, 513, 5000):
+    assert float(weight(step)) == pytest.approx(0.1, rel=1e-5)
+  constant = _config(depth_tv_mult=3.0)
+  assert float(train_utils.depth_tv_weight(constant, 77)) == 3.0
+
+
+def _rays(near, far):
+  n = len(near)
+  f = lambda a: np.asarray(a, np.float32)
+  ones = np.ones((n, 1))
+  return Rays(origins=f(ones * [0, 0, 0]), directions=f(ones * [0, 0, -1]),
+                               viewdirs=f(ones * [0, 0, -1]), radii=f(ones * 0.01),
+                               near=f(near), far=f(far), lossmult=f(ones))
+
+
+def test_near_far_start_at_the_fraction_and_reach_the_full_range_at_the_step():
+  config = _config(anneal_near_far_steps=256, anneal_near_far_fraction=0.5)
+  near, far = np.float32([[0.5], [2.0], [0.0]]), np.float32([[3.5], [6.0], [1.0]])
+  rays = _rays(near, far)
+
+  @jax.jit
+  def annealed(step):
+    fraction = train_utils.near_far_fraction(config, step)
+    out = train_utils.anneal_rays(rays, fraction)
+    return fraction, out.near, out.far
+
+  mid, width = (near + far) / 2, far - near
+  for step in (0, 1, 64, 128):  # RegNeRF: eta = max(step / 256, 0.5) stays 0.5 until step 128
+    fraction, n, f = annealed(step)
+    assert float(fraction) == 0.5
+    np.testing.assert_allclose(n, mid - 0.25 * width, rtol=1e-6)
+    np.testing.assert_allclose(f, mid + 0.25 * width, rtol=1e-6)
+  previous = 0.5
+  for step in (129, 192, 255):  # then widens linearly
+    fraction = float(annealed(step)[0])
+    assert fraction == pytest.approx(step / 256, rel=1e-6) and fraction > previous
+    previous = fraction
+  for step in (256, 257, 10000):  # the full range, exactly
+    fraction, n, f = annealed(step)
+    assert float(fraction) == 1.0
+    np.testing.assert_array_equal(n, near)
+    np.testing.assert_array_equal(f, far)
+  assert annealed._cache_size() == 1  # one trace for every step
+  off = _config()
+  assert float(train_utils.near_far_fraction(off, 0)) == 1.0
+
+
+@pytest.fixture(scope='module')
+def regnerf_step():
+  """A tiny mip-NeRF with RegNeRF's regularizers on a DTU-like rig (jitted once)."""
+  config = _config(max_steps=100, batch_size=64, freq_reg=False, occ_reg_mult=0.0,
+                   depth_tv_mult=400.0, depth_tv_mult_final=0.1, depth_tv_anneal_steps=512,
+                   patch_batch_size=3, patch_size=8, anneal_near_far_steps=4,
+                   anneal_near_far_fraction=0.5)
+  # the smallest graph that still trains (a much faster compile)
+  model = models.MipNerfModel(num_levels=1, num_samples=2, use_viewdirs=False, max_deg_point=2,
+                              mlp=models.MLP(net_depth=1, net_width=8))
+  views = random_poses_test._views('dtu')
+  cam = random_poses.PatchCamera.from_views(views)
+  pool = jnp.asarray(random_poses.pose_pool('dtu', views, 8, seed=0))
+  batch = train_utils_test._batch(n=64)
+  state = train_utils_test._create_state(model, config, batch)
+  step = jax.jit(train_utils.make_train_step(model, config, cam))
+  return config, step, state, batch, pool
+
+
+def test_train_step_renders_patches_and_logs_the_losses(regnerf_step):
+  config, step, state, batch, pool = regnerf_step
+  fractions = []
+  for _ in range(3):
+    new_state, stats = step(state, batch, pool)
+    stats = jax.device_get(stats)
+    assert all(np.isfinite(v) for v in stats.values())
+    assert stats['loss_depth_tv'] > 0
+    assert stats['loss_depth_tv_weighted'] == pytest.approx(
+        stats['depth_tv_mult'] * stats['loss_depth_tv'], rel=1e-5)
+    assert stats['loss'] == pytest.approx(
+        stats['loss_color'] + stats['loss_depth_tv_weighted'], rel=1e-5)
+    assert 'psnr_level0' in stats and 'psnr_level1' not in stats  # patches are not scored
+    assert not train_utils_test._trees_equal(new_state.params, state.params)
+    fractions.append(float(stats['near_far_fraction']))
+    state = new_state
+  assert fractions == [0.5, 0.5, 0.75]  # steps 1..3 with N = 4
+  assert step._cache_size() == 1
+
+
+def test_depth_smoothness_alone_moves_the_parameters(regnerf_step):
+  """The patch loss's gradient reaches the model: with zero colour error the update is nonzero
+  only through the depth term."""
+  _, step, state, batch, pool = regnerf_step
+  no_colour = batch.replace(rays=batch.rays.replace(lossmult=0 * batch.rays.lossmult))
+  new_state, stats = step(state, no_colour, pool)
+  assert float(stats['loss_color']) == 0.0 and float(stats['grad_norm']) > 0
+  assert not train_utils_test._trees_equal(new_state.params, state.params)
+
+
+def test_patches_need_a_camera_and_a_pool(regnerf_step):
+  config, _, state, batch, _ = regnerf_step
+  model = models.MipNerfModel(num_samples=4)
+  with pytest.raises(ValueError, match='patch_camera'):
+    train_utils.make_train_step(model, config)
+  cam = random_poses.PatchCamera.from_views(random_poses_test._views('dtu'))
+  with pytest.raises(ValueError, match='pose_pool'):
+    train_utils.make_train_step(model, config, cam)(state, batch)
+
+
+REGNERF_TAGS = ('loss', 'loss_color', 'loss_depth_tv', 'loss_depth_tv_weighted', 'depth_tv_mult',
+                'near_far_fraction', 'psnr_level1', 'grad_norm')
+
+
+def _check_regnerf_run(state, log):
+  assert int(state.step) == 6 and int(state.skipped_updates) == 0
+  log.assert_finite(REGNERF_TAGS)
+  assert log['loss_depth_tv'][6] > 0
+  weight = log['depth_tv_mult']  # 400 -> 0.1 over 512 steps (log-linear)
+  assert weight[1] == pytest.approx(400 * (0.1 / 400)**(1 / 512), rel=1e-5)
+  assert weight[6] == pytest.approx(400 * (0.1 / 400)**(6 / 512), rel=1e-5)
+  assert log['near_far_fraction'] == {s: f for s, f in zip(range(1, 7),
+                                                            [0.5, 0.5, 0.5, 0.5, 0.625, 0.75])}
+
+
+def test_dtu_3_regnerf_trains(tmp_path):
+  root = str(tmp_path / 'dtu')
+  writers.write_scene(scenes.get_scene('table'), root, 32, fmt='dtu', scan=8)
+  state, config, log = tiny_runs.train_tiny(['dtu_3_regnerf'], [
+      f"Config.data_dir = '{root}/Rectified'", 'Config.dtu_scan = 8', 'Config.factor = 1',
+      f"Config.checkpoint_dir = '{tmp_path}/run'", 'Config.anneal_near_far_steps = 8'])
+  assert config.method_name == 'regnerf' and not config.freq_reg and config.occ_reg_mult == 0
+  _check_regnerf_run(state, log)
+
+
+def test_llff_3_regnerf_trains(tmp_path):
+  root = str(tmp_path / 'llff')
+  writers.write_scene(scenes.get_scene('forward'), root, 128, fmt='llff', factors=(8,))
+  state, _, log = tiny_runs.train_tiny(['llff_3_regnerf'], [
+      f"Config.data_dir = '{root}'", f"Config.checkpoint_dir = '{tmp_path}/run'",
+      'Config.anneal_near_far_steps = 8'])
+  _check_regnerf_run(state, log)
