@@ -17,6 +17,7 @@ from internal import datasets
 from internal import experiment
 from internal import image_metrics
 from internal import lpips
+from internal import parallel
 from internal import render_utils
 
 
@@ -147,7 +148,7 @@ def evaluate(config):
   pseudo_depths = (None if config.pseudo_depth_dir is None else
                    load_pseudo_depths(config.pseudo_depth_dir, views))
   step = int(state.step)
-  render_fn = render_utils.make_render_fn(model, config)
+  render_fn = render_utils.make_render_fn(model, config, mesh=parallel.make_mesh())
   folder = os.path.join(config.checkpoint_dir, f'eval_step_{step}')
   os.makedirs(folder, exist_ok=True)
   per_image = []

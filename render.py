@@ -19,6 +19,7 @@ import numpy as np
 
 from internal import camera_paths
 from internal import experiment
+from internal import parallel
 from internal import render_config
 from internal import render_utils
 from internal import video
@@ -78,7 +79,8 @@ def render_run(config, views, normals, desc='render'):
   model = experiment.build_model(config)
   state = experiment.restore_state(config, model, views)
   step = int(state.step)
-  render_fn = render_utils.make_render_fn(model, config, compute_normals=normals)
+  render_fn = render_utils.make_render_fn(model, config, compute_normals=normals,
+                                           mesh=parallel.make_mesh())
   return step, render_utils.render_views(render_fn, state.params, step, views,
                                          config.render_chunk_size, desc)
 

@@ -2,6 +2,7 @@
 
     python train.py --gin_configs configs/demo.gin [--gin_bindings "Config.max_steps = 100"]
 """
+import sys
 import time
 
 import jax
@@ -12,6 +13,7 @@ from internal import checkpoints
 from internal import datasets
 from internal import experiment
 from internal import logging_utils
+from internal import parallel
 from internal import render_utils
 from internal import train_utils
 
@@ -64,21 +66,29 @@ def train(config):
     print(f'Resuming from step {start} ({checkpointer.directory}).')
   logging_utils.save_gin_config(config.checkpoint_dir)
   logger = logging_utils.SummaryLogger(config.checkpoint_dir)
+  mesh = parallel.make_mesh()
+  try:
+    local_batch = parallel.local_batch_size(config.batch_size, mesh)
+  except ValueError as e:
+    sys.exit(f'error: {e}')
   patch_camera, pose_pool = experiment.patch_setup(config, train_views)
-  pose_pool = None if pose_pool is None else jax.device_put(pose_pool)
+  state = parallel.replicate(state, mesh)
+  pose_pool = None if pose_pool is None else parallel.replicate(pose_pool, mesh)
   step_fn = train_utils.make_train_step(model, config, patch_camera)
   if not config.debug_disable_jit:
-    step_fn = jax.jit(step_fn, donate_argnums=0)
+    step_fn = parallel.jit_train_step(step_fn, mesh, num_extra_args=1)
   render_fn = render_utils.make_render_fn(model, config)
-  # The batch stream depends on (seed, resume step), so a resumed run is reproducible.
-  sampler = datasets.BatchSampler(datasets.RayDataset.from_views(train_views), config.batch_size,
-                                  config.batching, seed=[config.seed, start],
+  # The batch stream depends on (seed, resume step, host), so a resumed run is reproducible and
+  # every host draws its own rays of the global batch.
+  sampler = datasets.BatchSampler(datasets.RayDataset.from_views(train_views), local_batch,
+                                  config.batching, seed=[config.seed, start, jax.process_index()],
                                   precrop_steps=config.precrop_steps,
                                   precrop_fraction=config.precrop_fraction, start_step=start)
   bar = tqdm.tqdm(total=config.max_steps, initial=start, desc='train', dynamic_ncols=True)
   last_time, last_step = time.time(), start
   clock = WallClock(config.max_train_seconds)
-  with datasets.prefetch(sampler, depth=3, put_fn=jax.device_put) as batches:
+  put = lambda batch: parallel.shard_batch(batch, mesh)  # on the prefetch thread
+  with datasets.prefetch(sampler, depth=3, put_fn=put) as batches:
     for step in range(start + 1, config.max_steps + 1):
       state, stats = step_fn(state, next(batches), pose_pool)
       out_of_time = clock.expired(state, first=step == start + 1)
@@ -110,8 +120,17 @@ def train(config):
   return state
 
 
+def add_flags(parser):
+  """Multi-host start-up (jax.distributed); the JAX_COORDINATOR_ADDRESS, JAX_NUM_PROCESSES and
+  JAX_PROCESS_ID environment variables work too. One host needs none of them."""
+  parser.add_argument('--coordinator_address', help='host:port of process 0')
+  parser.add_argument('--num_processes', type=int, help='number of hosts')
+  parser.add_argument('--process_id', type=int, help="this host's index")
+
+
 def main():
-  _, config = experiment.parse_flags(__doc__.splitlines()[0])
+  args, config = experiment.parse_flags(__doc__.splitlines()[0], extra_flags=add_flags)
+  parallel.initialize_distributed(args.coordinator_address, args.num_processes, args.process_id)
   train(config)
 
 

@@ -70,10 +70,13 @@ def replicate(tree, mesh):
   return jax.device_put(tree, replicated(mesh))
 
 
-def jit_train_step(train_step, mesh):
-  """jit of `(state, batch) -> (state, stats)` with a replicated state (donated) and a sharded batch."""
-  return jax.jit(train_step, in_shardings=(replicated(mesh), batch_sharding(mesh)),
-                 out_shardings=(replicated(mesh), replicated(mesh)), donate_argnums=0)
+def jit_train_step(train_step, mesh, num_extra_args=0):
+  """jit of `(state, batch, *extra) -> (state, stats)`: the state replicated (and donated), the
+  batch sharded along the data axis, `num_extra_args` further arguments (e.g. RegNeRF's pose
+  pool) replicated."""
+  rep = replicated(mesh)
+  return jax.jit(train_step, in_shardings=(rep, batch_sharding(mesh)) + (rep,) * num_extra_args,
+                 out_shardings=(rep, rep), donate_argnums=0)
 
 
 def jit_render_fn(render_fn, mesh):

@@ -7,26 +7,30 @@ import numpy as np
 import tqdm
 
 from internal import datasets
+from internal import parallel
 from internal import train_utils
 
 # Per-ray outputs kept when rendering images; per-sample arrays are dropped inside the jit.
 IMAGE_KEYS = ('rgb', 'acc', 'distance', 'distance_median', 'normals')
 
 
-def make_render_fn(model, config, compute_normals=False):
+def make_render_fn(model, config, compute_normals=False, mesh=None):
   """A jitted `(params, step, rays) -> dict` rendering the last level deterministically.
 
   The frequency masks are those of training step `step` (the checkpoint's), passed as an array
-  so a new step does not recompile.
+  so a new step does not recompile. With a device `mesh` each chunk of rays is split over its
+  data axis (the chunk size must divide by the device count).
   """
-  @jax.jit
   def render(params, step, rays):
     point_mask, view_mask = train_utils.frequency_masks(config, model, step)
     outputs = model.apply({'params': params}, jax.random.key(0), rays, randomized=False,
                           white_background=config.white_background, point_mask=point_mask,
                           view_mask=view_mask, compute_normals=compute_normals)
     return {k: v for k, v in outputs[-1].items() if k in IMAGE_KEYS}
-  return render
+  if mesh is None:
+    return jax.jit(render)
+  parallel.check_divisible(config.render_chunk_size, mesh, 'Config.render_chunk_size')
+  return parallel.jit_render_fn(render, mesh)
 
 
 def _pad_to(tree, size):
@@ -62,10 +66,12 @@ def render_image(render_fn, params, step, rays, chunk_size, progress=None):
 def render_views(render_fn, params, step, views, chunk_size, desc='render'):
   """Yields the outputs of `render_image` for every view, with a progress bar in frames (ETA).
 
-  Chunks are at most one frame, so small previews are not padded to a full chunk.
+  Chunks are at most one frame (rounded up to a multiple of the device count, for a sharded
+  `render_fn`), so small previews are not padded to a full chunk.
   """
   pixels = views.h * views.w
-  chunk_size = min(chunk_size, pixels)
+  devices = jax.device_count()
+  chunk_size = min(chunk_size, -(-pixels // devices) * devices)
   bar_format = '{l_bar}{bar}| {n:.1f}/{total_fmt} frames [{elapsed}<{remaining}, {rate_fmt}]'
   with tqdm.tqdm(total=views.num_images, desc=desc, unit='frame', dynamic_ncols=True,
                  bar_format=bar_format) as bar:
