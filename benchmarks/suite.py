@@ -22,6 +22,7 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 # name: (rays, samples per level, model overrides, config overrides)
 SETTINGS = {
     'paper_4096x128': (4096, 128, {}, {}),
+    'paper_4096x128_accum4': (4096, 128, {}, {'grad_accum_steps': 4}),
     'ablation_1024x128': (1024, 128, {}, {}),
     'release_ref_1024x64': (1024, 64, {}, {}),
     'release_ref_1024x64_mipnerf': (1024, 64, {}, {'freq_reg': False, 'occ_reg_mult': 0.0}),
@@ -92,6 +93,7 @@ def measure_step(name, steps):
     jax.block_until_ready(stats['loss'])
   one_step()  # compile
   step_s = time_calls(one_step, steps)
+  peak_gb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20  # before the MLP-only run
   mlp = model.mlp
   point_dims, view_dims = len(model.point_band_ids()), len(model.view_band_ids())
   samples_per_step = rays * samples * model.num_levels
@@ -102,8 +104,7 @@ def measure_step(name, steps):
           'ms_per_step': 1e3 * step_s, 'rays_per_s': rays / step_s,
           'samples_per_s': samples_per_step / step_s, 'mlp_tflop_per_step': flops / 1e12,
           'achieved_gflops': flops / step_s / 1e9, 'mlp_only_ms': 1e3 * mlp_s,
-          'step_over_mlp_only': step_s / mlp_s,
-          'peak_rss_gb': resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20}
+          'step_over_mlp_only': step_s / mlp_s, 'peak_rss_gb': peak_gb}
 
 
 def measure_mlp_only(mlp, params, rays, samples, levels, point_dims, view_dims, steps):
@@ -208,6 +209,9 @@ def derived(steps, render):
                                               by['release_ref_1024x64_mipnerf']['ms_per_step'])
   if ref and 'release_ref_1024x64_bf16' in by:
     out['bf16_speedup'] = ref['ms_per_step'] / by['release_ref_1024x64_bf16']['ms_per_step']
+  if 'paper_4096x128' in by and 'paper_4096x128_accum4' in by:
+    out['accum4_time_cost'] = (by['paper_4096x128_accum4']['ms_per_step'] /
+                               by['paper_4096x128']['ms_per_step'])
   if ref and 'release_ref_1024x64_remat' in by:
     out['remat_time_cost'] = by['release_ref_1024x64_remat']['ms_per_step'] / ref['ms_per_step']
   return out

@@ -38,6 +38,8 @@ class Config:
   llff_hold: Optional[int] = None  # LLFF: every n-th image is a test view (None: splits.json, 8).
   batching: str = 'single_image'  # 'single_image' (each batch from one image) or 'all_images'.
   batch_size: int = 4096  # Rays per train step (global, across devices).
+  grad_accum_steps: int = 1  # Micro-batches per step (gradient accumulation): peak memory of
+  #   batch_size / grad_accum_steps rays, the same update (equal ray weights).
   precrop_steps: int = 0  # NeRF: the first n steps draw rays only from a centre crop of each image.
   precrop_fraction: float = 0.5  # Side of that crop as a fraction of the image side (NeRF: 0.5).
   render_chunk_size: int = 4096  # Rays per forward pass when rendering full images.

@@ -214,9 +214,8 @@ def make_train_step(model, config, patch_camera=None) -> Callable:
                        white_background=config.white_background,
                        point_mask=point_mask, view_mask=view_mask)
 
-  def train_step(state: TrainState, batch, pose_pool=None) -> (TrainState, Dict[str, jnp.ndarray]):
-    step = state.step + 1
-    key = jax.random.fold_in(base_key, step)
+  def micro_grads(state, step, key, batch, pose_pool):
+    """Gradients and stats of the loss on `batch` (one micro-batch) at `step`."""
     point_mask, view_mask = frequency_masks(config, model, step)
     fraction = near_far_fraction(config, step)
     batch = batch.replace(rays=anneal_rays(batch.rays, fraction))
@@ -247,6 +246,37 @@ def make_train_step(model, config, patch_camera=None) -> Callable:
       return total, stats
 
     grads, stats = jax.grad(loss_fn, has_aux=True)(state.params)
+    return grads, stats
+
+  def train_step(state: TrainState, batch, pose_pool=None) -> (TrainState, Dict[str, jnp.ndarray]):
+    step = state.step + 1
+    key = jax.random.fold_in(base_key, step)
+    micro = config.grad_accum_steps
+    if micro == 1:
+      grads, stats = micro_grads(state, step, jax.random.fold_in(key, 0), batch, pose_pool)
+    else:
+      # Gradient accumulation: the batch's rays in `micro` equal slices, one after another, so
+      # peak memory is that of one slice. With equal ray weights (lossmult) the mean of the slices'
+      # mean losses is the batch's mean loss, so the update is the full batch's.
+      if batch.rgb.shape[0] % micro:
+        raise ValueError(f'Config.grad_accum_steps = {micro} does not divide the batch of '
+                         f'{batch.rgb.shape[0]} rays per host; pick a divisor.')
+      # Slice j takes rays j, j + micro, ...: every slice spans every device's share.
+      slices = jax.tree_util.tree_map(
+          lambda x: x.reshape((x.shape[0] // micro, micro) + x.shape[1:]).swapaxes(0, 1), batch)
+
+      def body(total, inputs):
+        index, part = inputs
+        g, st = micro_grads(state, step, jax.random.fold_in(key, index), part, pose_pool)
+        return jax.tree_util.tree_map(lambda a, b: a + b / micro, total, (g, st)), None
+      zeros = jax.eval_shape(micro_grads, state, step, key,
+                             jax.tree_util.tree_map(lambda x: x[0], slices), pose_pool)
+      zeros = jax.tree_util.tree_map(lambda x: jnp.zeros(x.shape, x.dtype), zeros)
+      (grads, stats), _ = jax.lax.scan(body, zeros, (jnp.arange(micro), slices))
+      for name in [k for k in stats if k.startswith('mse_level')]:
+        stats['psnr_level' + name[len('mse_level'):]] = losses.mse_to_psnr(stats[name])
+    point_mask, _ = frequency_masks(config, model, step)
+    fraction = near_far_fraction(config, step)
     finite = _tree_all_finite(grads)
     clipped, value_clipped = _clip_gradients(grads, config)
     direction, opt_state = optimizer.update(clipped, state.opt_state, state.params)
