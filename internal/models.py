@@ -92,8 +92,22 @@ class MLP(nn.Module):
     return self.rgb_layer(h), raw_density
 
 
+class EncodingBandsMixin:
+  """Band layout of a model's point and view encodings, read by the frequency masks. Needs the
+  fields min_deg_point, max_deg_point, deg_view, append_identity and encoding_layout."""
+
+  def point_band_ids(self):
+    """Band of every dimension of the point encoding (for the frequency mask); [D_point]."""
+    return encoding.band_ids(3, self.min_deg_point, self.max_deg_point, self.append_identity,
+                             self.encoding_layout)
+
+  def view_band_ids(self):
+    """Band of every dimension of the view encoding; [D_view]."""
+    return encoding.band_ids(3, 0, self.deg_view, self.append_identity, self.encoding_layout)
+
+
 @gin.configurable
-class MipNerfModel(nn.Module):
+class MipNerfModel(EncodingBandsMixin, nn.Module):
   """mip-NeRF: coarse-to-fine levels that share one MLP, cone-traced Gaussians, IPE."""
   num_levels: int = 2  # Sampling levels (coarse, fine).
   num_samples: int = 128  # Intervals per level.
@@ -114,15 +128,6 @@ class MipNerfModel(nn.Module):
   rgb_padding: float = 0.001  # Sigmoid colour is stretched to [-pad, 1 + pad].
   remat: bool = False  # Recompute the MLP's activations in the backward pass (less memory).
   mlp: Optional[MLP] = None  # None builds a gin-configured MLP().
-
-  def point_band_ids(self):
-    """Band of every dimension of the point encoding (for the frequency mask); [D_point]."""
-    return encoding.band_ids(3, self.min_deg_point, self.max_deg_point, self.append_identity,
-                             self.encoding_layout)
-
-  def view_band_ids(self):
-    """Band of every dimension of the view encoding; [D_view]."""
-    return encoding.band_ids(3, 0, self.deg_view, self.append_identity, self.encoding_layout)
 
   def setup(self):
     # The MLP is always rebuilt here from resolved fields, so its parameters are named 'net'

@@ -30,6 +30,7 @@ from internal import math_utils
 from internal import ray_sampling
 from internal import rendering
 from internal.models import MLP
+from internal.models import EncodingBandsMixin
 
 
 def _composite(rgb, density, z_vals, directions, far, white_background, last_delta):
@@ -62,7 +63,7 @@ def _composite(rgb, density, z_vals, directions, far, white_background, last_del
 
 
 @gin.configurable
-class NerfModel(nn.Module):
+class NerfModel(EncodingBandsMixin, nn.Module):
   """NeRF: separate coarse and fine MLPs over positionally encoded points."""
   num_coarse_samples: int = 64  # Stratified samples of the coarse level.
   num_fine_samples: int = 128  # Importance samples added for the fine level.
@@ -80,15 +81,6 @@ class NerfModel(nn.Module):
   pdf_padding: float = 1e-5  # Added to the coarse weights before importance sampling.
   coarse_mlp: Optional[MLP] = None  # None builds a gin-configured MLP().
   fine_mlp: Optional[MLP] = None  # None builds a gin-configured MLP() (separate parameters).
-
-  def point_band_ids(self):
-    """Band of every dimension of the point encoding; [D_point]."""
-    return encoding.band_ids(3, self.min_deg_point, self.max_deg_point, self.append_identity,
-                             self.encoding_layout)
-
-  def view_band_ids(self):
-    """Band of every dimension of the view encoding; [D_view]."""
-    return encoding.band_ids(3, 0, self.deg_view, self.append_identity, self.encoding_layout)
 
   def setup(self):
     # Copies of given MLPs, so the parameter subtrees are 'coarse_net' and 'fine_net' either way.
