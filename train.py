@@ -6,7 +6,6 @@ import sys
 import time
 
 import jax
-import numpy as np
 import tqdm
 
 from internal import checkpoints

@@ -1,6 +1,7 @@
 """Times the jitted train step of mip-NeRF and FreeNeRF side by side (not a test).
 
-    python -m benchmarks.train_step [--batch 1024] [--samples 64] [--steps 5] [--out FILE.json]
+    python -m benchmarks.train_step [--batch 1024] [--samples 64] [--steps 5] [--attribute]
+                                    [--out FILE.json]
 
 FreeNeRF here = frequency mask ('paper' mode, mid-schedule) + L_occ; mip-NeRF = all-ones masks and
 no L_occ. The two steps are timed alternately in one process so machine noise hits both alike.
@@ -61,6 +62,8 @@ def main():
   parser.add_argument('--samples', type=int, default=64)
   parser.add_argument('--steps', type=int, default=5)
   parser.add_argument('--out', default=None)
+  parser.add_argument('--attribute', action='store_true',
+                      help='also time the frequency mask alone and L_occ alone')
   args = parser.parse_args()
   batch = jax.device_put(random_batch(args.batch))
   common = ['Config.max_steps=1000', 'Config.freq_reg_mode="paper"']
@@ -68,6 +71,9 @@ def main():
       'mipnerf': common + ['Config.freq_reg=False', 'Config.occ_reg_mult=0.0'],
       'freenerf': common + ['Config.freq_reg=True', 'Config.occ_reg_mult=0.01'],
   }
+  if args.attribute:  # Each regularizer alone, to see which one costs what.
+    variants.update({'freq_only': common + ['Config.freq_reg=True', 'Config.occ_reg_mult=0.0'],
+                     'occ_only': common + ['Config.freq_reg=False', 'Config.occ_reg_mult=0.01']})
   steps, states = {}, {}
   for name, bindings in variants.items():
     steps[name], states[name] = build_step(bindings, args.samples, batch)

@@ -7,6 +7,7 @@ import gin
 
 from internal import models  # noqa: F401  (registers the model configurables before parsing)
 from internal import nerf_model  # noqa: F401  (registers NerfModel before parsing)
+from internal import render_config  # noqa: F401  (registers RenderConfig)
 
 
 class ConfigError(ValueError):

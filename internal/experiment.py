@@ -16,7 +16,6 @@ from internal import llff
 from internal import models
 from internal import nerf_model
 from internal import random_poses
-from internal import render_config  # noqa: F401  (registers RenderConfig before gin parses)
 from internal import train_utils
 from internal.synthetic import scenes as synthetic_scenes
 from internal.synthetic import writers as synthetic_writers

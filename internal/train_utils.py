@@ -214,10 +214,9 @@ def make_train_step(model, config, patch_camera=None) -> Callable:
                        white_background=config.white_background,
                        point_mask=point_mask, view_mask=view_mask)
 
-  def micro_grads(state, step, key, batch, pose_pool):
+  def micro_grads(state, step, key, batch, pose_pool, masks, fraction):
     """Gradients and stats of the loss on `batch` (one micro-batch) at `step`."""
-    point_mask, view_mask = frequency_masks(config, model, step)
-    fraction = near_far_fraction(config, step)
+    point_mask, view_mask = masks
     batch = batch.replace(rays=anneal_rays(batch.rays, fraction))
     rays = batch.rays
     if use_patches:
@@ -251,9 +250,12 @@ def make_train_step(model, config, patch_camera=None) -> Callable:
   def train_step(state: TrainState, batch, pose_pool=None) -> (TrainState, Dict[str, jnp.ndarray]):
     step = state.step + 1
     key = jax.random.fold_in(base_key, step)
+    masks = frequency_masks(config, model, step)
+    fraction = near_far_fraction(config, step)
     micro = config.grad_accum_steps
     if micro == 1:
-      grads, stats = micro_grads(state, step, jax.random.fold_in(key, 0), batch, pose_pool)
+      grads, stats = micro_grads(state, step, jax.random.fold_in(key, 0), batch, pose_pool, masks,
+                                 fraction)
     else:
       # Gradient accumulation: the batch's rays in `micro` equal slices, one after another, so
       # peak memory is that of one slice. With equal ray weights (lossmult) the mean of the slices'
@@ -267,16 +269,17 @@ def make_train_step(model, config, patch_camera=None) -> Callable:
 
       def body(total, inputs):
         index, part = inputs
-        g, st = micro_grads(state, step, jax.random.fold_in(key, index), part, pose_pool)
+        g, st = micro_grads(state, step, jax.random.fold_in(key, index), part, pose_pool, masks,
+                            fraction)
         return jax.tree_util.tree_map(lambda a, b: a + b / micro, total, (g, st)), None
       zeros = jax.eval_shape(micro_grads, state, step, key,
-                             jax.tree_util.tree_map(lambda x: x[0], slices), pose_pool)
+                             jax.tree_util.tree_map(lambda x: x[0], slices), pose_pool, masks,
+                             fraction)
       zeros = jax.tree_util.tree_map(lambda x: jnp.zeros(x.shape, x.dtype), zeros)
       (grads, stats), _ = jax.lax.scan(body, zeros, (jnp.arange(micro), slices))
       for name in [k for k in stats if k.startswith('mse_level')]:
         stats['psnr_level' + name[len('mse_level'):]] = losses.mse_to_psnr(stats[name])
-    point_mask, _ = frequency_masks(config, model, step)
-    fraction = near_far_fraction(config, step)
+    point_mask = masks[0]
     finite = _tree_all_finite(grads)
     clipped, value_clipped = _clip_gradients(grads, config)
     direction, opt_state = optimizer.update(clipped, state.opt_state, state.params)
