@@ -1,181 +1,21 @@
 """Evaluates the latest checkpoint on the test views: images, metrics.json and metrics.csv.
 
     python eval.py --gin_configs configs/demo.gin
+
+Each metrics file also states the result's cost: the checkpoint's training seconds and steps
+(train_clock.json) and the render seconds per image.
 """
-import csv
-import glob
 import json
-import os
-import sys
-import time
 
-import imageio.v3 as iio
-import numpy as np
-import tqdm
-
-from internal import datasets
+from internal import evaluation
 from internal import experiment
-from internal import image_metrics
-from internal import lpips
-from internal import parallel
-from internal import render_utils
 
-
-def to_uint8(image):
-  return (np.clip(np.nan_to_num(image), 0, 1) * 255 + 0.5).astype(np.uint8)
-
-
-def method_name(config):
-  """The method label of a run: Config.method_name, else freenerf (any regularizer) or mipnerf."""
-  if config.method_name:
-    return config.method_name
-  return 'freenerf' if config.freq_reg or config.occ_reg_mult > 0 else 'mipnerf'
-
-
-def run_info(config, step):
-  """What scripts/make_tables.py groups runs by: dataset, method, train views and scene."""
-  num_views = config.num_train_views
-  if num_views is None and config.train_ids is not None:
-    num_views = len(config.train_ids)
-  scene = getattr(config, 'dtu_scan', None) or os.path.basename(os.path.normpath(config.data_dir))
-  return {'dataset_loader': config.dataset_loader, 'method': method_name(config),
-          'num_train_views': num_views, 'scene': scene, 'data_dir': config.data_dir, 'step': step,
-          'max_steps': config.max_steps}
-
-
-def eval_options(config):
-  """The metric options used, recorded in metrics.json next to the numbers they produced."""
-  return {'compute_lpips': config.compute_lpips,
-          'lpips_network': 'vgg16, lin v0.1' if config.compute_lpips else None,
-          'lpips_input_range': config.lpips_input_range if config.compute_lpips else None,
-          'ssim_window': config.ssim_window,
-          'dtu_resize_mode': getattr(config, 'dtu_resize_mode', None)}
-
-
-def make_lpips_fn(config):
-  """The LPIPS callable for `score` (None when disabled); bad options exit before rendering."""
-  if config.ssim_window not in image_metrics.SSIM_WINDOWS:
-    sys.exit(f'error: Config.ssim_window = {config.ssim_window!r} is unknown; use one of '
-             f'{image_metrics.SSIM_WINDOWS}.')
-  if not config.compute_lpips:
-    return None
-  if config.lpips_input_range not in lpips.INPUT_RANGES:
-    sys.exit(f'error: Config.lpips_input_range = {config.lpips_input_range!r} is unknown; use one '
-             f'of {lpips.INPUT_RANGES}.')
-  return lpips.make_lpips_fn(config.lpips_input_range)
-
-
-def load_pseudo_depths(path, views):
-  """Depth maps [N, H, W] that eval.py saved for the same test views of another run.
-
-  The supplement's protocol: a mip-NeRF trained on all views gives pseudo ground-truth depth.
-  `path` is that run's checkpoint_dir (its newest eval_step_* folder is used) or an eval folder.
-  """
-  folders = sorted(glob.glob(os.path.join(path, 'eval_step_*')),
-                   key=lambda f: int(f.rsplit('_', 1)[1]))
-  folder = folders[-1] if folders else path
-  meta = os.path.join(folder, 'metrics.json')
-  if not os.path.isfile(meta):
-    sys.exit(f'error: Config.pseudo_depth_dir: no {meta}; run eval.py on the all-views run first.')
-  with open(meta) as f:
-    names = [m['name'] for m in json.load(f)['per_image']]
-  if names != list(views.names):
-    sys.exit(f'error: {meta} scores other test views than this run ({names[:3]}... vs '
-             f'{list(views.names)[:3]}...); evaluate both runs on the same split.')
-  files = [os.path.join(folder, f'{i:03d}_depth.npy') for i in range(len(names))]
-  missing = [f for f in files if not os.path.isfile(f)]
-  if missing:
-    sys.exit(f'error: {missing[0]} is missing; re-run eval.py on the all-views run.')
-  return np.stack([np.load(f) for f in files])
-
-
-def score(out, views, i, lpips_fn=None, ssim_window='uniform', pseudo_depths=None):
-  """Per-image metrics of a rendered test view (object metrics too when the views have masks).
-
-  Depth errors compare the expected depth (ray parameter t) with the scene's true depth where it
-  has one, and with a pseudo ground truth from another run when given (over object pixels when
-  the views have masks, else over every pixel).
-  """
-  masks = getattr(views, 'masks', None)
-  metrics = {'name': views.names[i]}
-  metrics.update(image_metrics.image_metrics_for_view(
-      out['rgb'], views.images[i], mask=None if masks is None else masks[i], lpips_fn=lpips_fn,
-      ssim_window=ssim_window))
-  if views.depths is not None:
-    valid = views.depths[i] > 0
-    metrics.update(image_metrics.depth_errors(out['distance'], views.depths[i], valid))
-  if pseudo_depths is not None:
-    valid = np.ones(pseudo_depths[i].shape, bool) if masks is None else masks[i]
-    errors = image_metrics.depth_errors(out['distance'], pseudo_depths[i], valid)
-    metrics.update({f'pseudo_{k}': v for k, v in errors.items()})
-  return metrics
-
-
-def save_images(out, views, i, folder):
-  depth = (out['distance'] - views.near) / (views.far - views.near)
-  stem = os.path.join(folder, f'{i:03d}')
-  iio.imwrite(stem + '_rgb.png', to_uint8(out['rgb']))
-  iio.imwrite(stem + '_depth.png', to_uint8(depth))
-  iio.imwrite(stem + '_acc.png', to_uint8(out['acc']))
-  np.save(stem + '_depth.npy', out['distance'].astype(np.float32))  # for pseudo-GT depth
-
-
-def write_results(per_image, summary, folder, info=None, options=None):
-  """metrics.json ({run_info, options, mean, per_image}) and metrics.csv (per image, then mean)."""
-  with open(os.path.join(folder, 'metrics.json'), 'w') as f:
-    json.dump({'run_info': info, 'options': options, 'mean': summary, 'per_image': per_image}, f,
-              indent=2)
-  keys = [k for k in per_image[0] if k != 'name']
-  with open(os.path.join(folder, 'metrics.csv'), 'w', newline='') as f:
-    writer = csv.writer(f)
-    writer.writerow(['name'] + keys)
-    for m in per_image:
-      writer.writerow([m['name']] + [m[k] for k in keys])
-    writer.writerow(['mean'] + [summary.get(k) for k in keys])
-
-
-def mean_metrics(per_image):
-  keys = [k for k in per_image[0] if k != 'name' and per_image[0][k] is not None]
-  return {k: float(np.mean([m[k] for m in per_image])) for k in keys}
-
-
-def evaluate(config):
-  """Renders and scores every test view; returns the mean metrics."""
-  lpips_fn = make_lpips_fn(config)
-  views = experiment.load_views(config, 'test')
-  model = experiment.build_model(config)
-  state = experiment.restore_state(config, model, views)
-  pseudo_depths = (None if config.pseudo_depth_dir is None else
-                   load_pseudo_depths(config.pseudo_depth_dir, views))
-  step = int(state.step)
-  render_fn = render_utils.make_render_fn(model, config, mesh=parallel.make_mesh())
-  folder = os.path.join(config.checkpoint_dir, f'eval_step_{step}')
-  os.makedirs(folder, exist_ok=True)
-  per_image = []
-  with tqdm.tqdm(total=views.num_images * views.h * views.w, desc='eval', unit='ray',
-                 unit_scale=True, dynamic_ncols=True) as bar:
-    for i in range(views.num_images):
-      start = time.time()
-      out = render_utils.render_image(render_fn, state.params, step,
-                                      datasets.image_rays(views, i), config.render_chunk_size,
-                                      progress=bar.update)
-      render_seconds = time.time() - start
-      metrics = score(out, views, i, lpips_fn, config.ssim_window, pseudo_depths)
-      metrics['render_seconds'] = render_seconds
-      per_image.append(metrics)
-      save_images(out, views, i, folder)
-  summary = mean_metrics(per_image)
-  summary.update(step=step, num_images=views.num_images)
-  info, options = run_info(config, step), eval_options(config)
-  for name in (folder, config.checkpoint_dir):  # The latest results also sit beside checkpoints.
-    write_results(per_image, summary, name, info, options)
-  print(json.dumps(summary, indent=2))
-  return summary
+evaluate = evaluation.evaluate
 
 
 def main():
   _, config = experiment.parse_flags(__doc__.splitlines()[0])
-  evaluate(config)
+  print(json.dumps(evaluate(config), indent=2))
 
 
 if __name__ == '__main__':

@@ -10,10 +10,12 @@ import tqdm
 
 from internal import checkpoints
 from internal import datasets
+from internal import evaluation
 from internal import experiment
 from internal import logging_utils
 from internal import parallel
 from internal import render_utils
+from internal import train_clock
 from internal import train_utils
 
 
@@ -28,31 +30,17 @@ def log_test_render(logger, render_fn, state, test_views, config, step):
   logger.image(step, 'test/acc', out['acc'])
 
 
-class WallClock:
-  """Config.max_train_seconds: training time counted from the end of the first (compiling) step.
-
-  While a budget is set, every step waits for the device (block_until_ready), so the time
-  measured is the time computed, not the time dispatched.
-  """
-  now = staticmethod(time.perf_counter)
-
-  def __init__(self, max_seconds):
-    self.max_seconds = max_seconds
-    self.start = None
-
-  def expired(self, state, first):
-    """True once the budget is spent after `state`'s step (`first`: the step that compiled)."""
-    if self.max_seconds is None:
-      return False
-    jax.block_until_ready(state.step)
-    if first or self.start is None:
-      self.start = self.now()
-      return False
-    return self.now() - self.start >= self.max_seconds
+def timed_evaluations(config, start_seconds):
+  """The Config.eval_at_train_seconds still ahead of a run at `start_seconds`, ascending."""
+  return sorted(t for t in (config.eval_at_train_seconds or ()) if t > start_seconds)
 
 
 def train(config):
-  """Runs (or resumes) training to config.max_steps (or Config.max_train_seconds)."""
+  """Runs (or resumes) training to config.max_steps (or Config.max_train_seconds).
+
+  Every checkpoint gets a train_clock.json record of the training time that produced it; the
+  test views are scored at the training times of Config.eval_at_train_seconds (and at the end).
+  """
   train_views = experiment.load_views(config, 'train')
   test_views = experiment.load_views(config, 'test') if config.visualize_every else None
   model = experiment.build_model(config)
@@ -61,8 +49,14 @@ def train(config):
   restored = checkpointer.restore_latest(state)
   state = state if restored is None else restored
   start = int(state.step)
+  try:
+    resumed = train_clock.record_for(config.checkpoint_dir, start) if start else None
+  except ValueError as e:
+    sys.exit(f'error: {e}')
   if start:
     print(f'Resuming from step {start} ({checkpointer.directory}).')
+    if resumed is None:
+      print(f'note: no train_clock.json record for step {start}; training time restarts at 0.')
   logging_utils.save_gin_config(config.checkpoint_dir)
   logger = logging_utils.SummaryLogger(config.checkpoint_dir)
   mesh = parallel.make_mesh()
@@ -76,7 +70,17 @@ def train(config):
   step_fn = train_utils.make_train_step(model, config, patch_camera)
   if not config.debug_disable_jit:
     step_fn = parallel.jit_train_step(step_fn, mesh, num_extra_args=1)
-  render_fn = render_utils.make_render_fn(model, config)
+  render_fn = render_utils.make_render_fn(model, config) if config.visualize_every else None
+  clock = train_clock.WallClock(config.max_train_seconds, resumed,
+                                sync=bool(config.eval_at_train_seconds))
+  eval_times = timed_evaluations(config, clock.offset)
+  evaluator = evaluation.Evaluator(config, model, mesh, progress=False) if eval_times else None
+  last_eval_step = None
+
+  def save_checkpoint(step, seconds):
+    checkpointer.save(state)
+    if jax.process_index() == 0:
+      train_clock.write_record(config.checkpoint_dir, step, clock.record(seconds))
   # The batch stream depends on (seed, resume step, host), so a resumed run is reproducible and
   # every host draws its own rays of the global batch.
   sampler = datasets.BatchSampler(datasets.RayDataset.from_views(train_views), local_batch,
@@ -85,29 +89,47 @@ def train(config):
                                   precrop_fraction=config.precrop_fraction, start_step=start)
   bar = tqdm.tqdm(total=config.max_steps, initial=start, desc='train', dynamic_ncols=True)
   last_time, last_step = time.time(), start
-  clock = WallClock(config.max_train_seconds)
   put = lambda batch: parallel.shard_batch(batch, mesh)  # on the prefetch thread
   with datasets.prefetch(sampler, depth=3, put_fn=put) as batches:
     for step in range(start + 1, config.max_steps + 1):
       state, stats = step_fn(state, next(batches), pose_pool)
-      out_of_time = clock.expired(state, first=step == start + 1)
+      seconds = clock.step_done(state, first=step == start + 1)
+      out_of_time = clock.expired(seconds)
+      last = step == config.max_steps or out_of_time
       if out_of_time:
         print(f'Stopping at step {step}: Config.max_train_seconds = {config.max_train_seconds} '
               'reached.')
-      if step % config.print_every == 0 or step == config.max_steps or out_of_time:
+      if step % config.print_every == 0 or last:
         stats = jax.device_get(stats)  # The only host sync: every print_every steps.
         elapsed = time.time() - last_time
         rays_per_s = (step - last_step) * config.batch_size / max(elapsed, 1e-9)
-        stats.update(rays_per_s=rays_per_s, seconds_per_step=elapsed / (step - last_step))
+        stats.update(rays_per_s=rays_per_s, seconds_per_step=elapsed / (step - last_step),
+                     train_seconds=seconds, compile_seconds=clock.compile_seconds)
         logger.scalars(step, stats, prefix='train/')
         bar.set_postfix(loss=f"{stats['loss']:.4f}", psnr=f"{stats['psnr_level1']:.2f}",
                         rays_s=f'{rays_per_s:.0f}')
         bar.update(step - last_step)
         last_time, last_step = time.time(), step
-      if step % config.checkpoint_every == 0 or step == config.max_steps or out_of_time:
-        checkpointer.save(state)
+      timed_eval = evaluator is not None and step != last_eval_step and (
+          (eval_times and seconds >= eval_times[0]) or last)
+      if timed_eval:
+        with clock.paused():  # Checkpointing and scoring are not training time.
+          save_checkpoint(step, seconds)
+          summary = evaluator(state.params, step, clock.record(seconds))
+        save_checkpoint(step, seconds)  # The record again, with this evaluation's time.
+        logger.scalars(step, {k: v for k, v in summary.items() if isinstance(v, float)},
+                       prefix='eval/')
+        tqdm.tqdm.write(f"step {step}, {seconds:.1f} s of training: test PSNR "
+                        f"{summary['psnr']:.2f}")
+        eval_times = [t for t in eval_times if t > seconds]
+        last_eval_step = step
+      elif step % config.checkpoint_every == 0 or last:
+        save_checkpoint(step, seconds)
       if config.visualize_every and step % config.visualize_every == 0:
-        log_test_render(logger, render_fn, state, test_views, config, step)
+        with clock.paused():
+          begin = time.perf_counter()
+          log_test_render(logger, render_fn, state, test_views, config, step)
+          logger.scalars(step, {'render_seconds': time.perf_counter() - begin}, prefix='test/')
       if out_of_time:
         break
   bar.close()

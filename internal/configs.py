@@ -90,7 +90,9 @@ class Config:
   #   256): train rays use the fraction eta = min(max(step / N, f), 1) of [near, far] about its
   #   middle (RegNeRF's rule: eta stays f until step f N, then widens linearly to 1 at step N).
   anneal_near_far_fraction: float = 0.5  # f: the fraction of [near, far] kept at the start.
-  # Evaluation (eval.py).
+  # Evaluation (eval.py, and train.py's timed evaluations).
+  eval_at_train_seconds: Optional[Tuple[float, ...]] = None  # train.py checkpoints and scores the
+  #   test views when training time passes each of these seconds (clock paused while scoring).
   compute_lpips: bool = True  # Score LPIPS (VGG16, v0.1 lins) and the Average error per test view.
   lpips_input_range: str = 'standard'  # 'standard' (images -> [-1, 1]) or 'released' ([0, 1]).
   ssim_window: str = 'uniform'  # SSIM window: 'uniform' 7x7 (the release) or 'gaussian' (mip-NeRF).

@@ -8,25 +8,34 @@ import tqdm
 
 from internal import datasets
 from internal import parallel
+from internal import rendering
 from internal import train_utils
 
 # Per-ray outputs kept when rendering images; per-sample arrays are dropped inside the jit.
 IMAGE_KEYS = ('rgb', 'acc', 'distance', 'distance_median', 'normals')
 
 
-def make_render_fn(model, config, compute_normals=False, mesh=None):
+def make_render_fn(model, config, compute_normals=False, mesh=None, near_fraction=None):
   """A jitted `(params, step, rays) -> dict` rendering the last level deterministically.
 
   The frequency masks are those of training step `step` (the checkpoint's), passed as an array
   so a new step does not recompile. With a device `mesh` each chunk of rays is split over its
-  data axis (the chunk size must divide by the device count).
+  data axis (the chunk size must divide by the device count). With `near_fraction` f (models
+  whose levels output t_vals) the outputs add 'near_weight': the last level's weight in the
+  first fraction f of the coarse level's [near, far] (see rendering.near_weight).
   """
   def render(params, step, rays):
     point_mask, view_mask = train_utils.frequency_masks(config, model, step)
     outputs = model.apply({'params': params}, jax.random.key(0), rays, randomized=False,
                           white_background=config.white_background, point_mask=point_mask,
                           view_mask=view_mask, compute_normals=compute_normals)
-    return {k: v for k, v in outputs[-1].items() if k in IMAGE_KEYS}
+    kept = {k: v for k, v in outputs[-1].items() if k in IMAGE_KEYS}
+    if near_fraction is not None and 't_vals' in outputs[0]:
+      coarse_t = outputs[0]['t_vals']
+      kept['near_weight'] = rendering.near_weight(outputs[-1]['weights'], outputs[-1]['t_vals'],
+                                                  coarse_t[..., 0], coarse_t[..., -1],
+                                                  near_fraction)
+    return kept
   if mesh is None:
     return jax.jit(render)
   parallel.check_divisible(config.render_chunk_size, mesh, 'Config.render_chunk_size')

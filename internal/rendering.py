@@ -76,3 +76,19 @@ def volumetric_rendering(rgb, density, t_vals, directions, white_background, nor
   if normals is not None:
     out['normals'] = jnp.sum(weights[..., None] * normals, axis=-2)
   return out
+
+
+def near_weight(weights, t_vals, near, far, fraction):
+  """Weight of the samples whose interval midpoint lies in the near span [near, near + f (far -
+  near)): what floaters in front of the cameras add (L_occ penalizes the first M of S coarse
+  samples, the span f = M / S).
+
+  Args:
+    weights: [..., S]; t_vals: [..., S + 1] interval edges; near, far: [...]; fraction: f in [0, 1].
+
+  Returns:
+    [...] summed weight (<= the ray's opacity).
+  """
+  t_mids = 0.5 * (t_vals[..., :-1] + t_vals[..., 1:])
+  edge = near + fraction * (far - near)
+  return jnp.sum(jnp.where(t_mids < edge[..., None], weights, 0.0), axis=-1)

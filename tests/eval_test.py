@@ -6,7 +6,7 @@ import types
 import numpy as np
 import pytest
 
-import eval as eval_script
+from internal import evaluation
 from internal import configs
 
 
@@ -18,12 +18,12 @@ def fake_views(masks):
 
 def test_score_adds_object_metrics_only_with_masks():
   out = {'rgb': np.clip(fake_views(None).images[1] + 0.1, 0, 1)}
-  plain = eval_script.score(out, fake_views(None), 1, lpips_fn=lambda a, b: 0.25)
+  plain = evaluation.score(out, fake_views(None), 1, lpips_fn=lambda a, b: 0.25)
   assert plain['name'] == 'b' and plain['lpips'] == 0.25 and plain['average'] > 0
   assert not any(k.startswith('object_') for k in plain)
   masks = np.zeros((2, 20, 24), bool)
   masks[1, 5:15, 4:20] = True
-  masked = eval_script.score(out, fake_views(masks), 1, lpips_fn=lambda a, b: 0.25)
+  masked = evaluation.score(out, fake_views(masks), 1, lpips_fn=lambda a, b: 0.25)
   assert {'object_psnr', 'object_ssim', 'object_lpips', 'object_average'} <= set(masked)
   assert masked['psnr'] == plain['psnr']
 
@@ -31,7 +31,7 @@ def test_score_adds_object_metrics_only_with_masks():
 def test_views_without_a_masks_field_score_full_image_metrics():
   views = fake_views(None)
   del views.masks  # datasets.Views before the DTU loader adds the field
-  metrics = eval_script.score({'rgb': views.images[0]}, views, 0, lpips_fn=None)
+  metrics = evaluation.score({'rgb': views.images[0]}, views, 0, lpips_fn=None)
   assert metrics['psnr'] == pytest.approx(100.0) and metrics['lpips'] is None
 
 
@@ -41,13 +41,13 @@ def test_views_without_a_masks_field_score_full_image_metrics():
     ({'freq_reg': False, 'occ_reg_mult': 0.0, 'method_name': 'regnerf'}, 'regnerf')])
 def test_method_name(bindings, method):
   config = dataclasses.replace(configs.Config(), data_dir='/data/dtu/scan8/', **bindings)
-  assert eval_script.run_info(config, 7)['method'] == method
+  assert evaluation.run_info(config, 7)['method'] == method
 
 
 def test_run_info_and_options_are_json_ready():
   config = dataclasses.replace(configs.Config(), data_dir='/data/dtu/scan8/', train_ids=(25, 22),
                                lpips_input_range='released', ssim_window='gaussian')
-  info, options = eval_script.run_info(config, 7), eval_script.eval_options(config)
+  info, options = evaluation.run_info(config, 7), evaluation.eval_options(config)
   assert info['scene'] == 'scan8' and info['num_train_views'] == 2 and info['step'] == 7
   assert options['lpips_input_range'] == 'released' and options['ssim_window'] == 'gaussian'
   assert 'dtu_resize_mode' in options
@@ -57,9 +57,35 @@ def test_run_info_and_options_are_json_ready():
 def test_bad_metric_options_exit_before_rendering():
   config = dataclasses.replace(configs.Config(), ssim_window='box')
   with pytest.raises(SystemExit, match='ssim_window'):
-    eval_script.make_lpips_fn(config)
+    evaluation.make_lpips_fn(config)
   config = dataclasses.replace(configs.Config(), lpips_input_range='unit')
   with pytest.raises(SystemExit, match='lpips_input_range'):
-    eval_script.make_lpips_fn(config)
+    evaluation.make_lpips_fn(config)
   config = dataclasses.replace(configs.Config(), compute_lpips=False, lpips_input_range='unit')
-  assert eval_script.make_lpips_fn(config) is None  # not checked when LPIPS is off
+  assert evaluation.make_lpips_fn(config) is None  # not checked when LPIPS is off
+
+
+def test_floater_metrics_count_pixels_in_front_of_the_true_surface():
+  # near 0, far 10: a pixel is a floater when rendered > 1.0 in front of its true depth.
+  true_depth = np.array([[5.0, 5.0], [5.0, 0.0]])  # the last pixel sees the background
+  out = {'distance': np.array([[3.9, 4.5], [6.0, 0.5]]), 'acc': np.array([[1.0, 1.0], [1.0, 0.0]]),
+         'near_weight': np.array([[0.5, 0.0], [0.1, 0.0]])}
+  metrics = evaluation.floater_metrics(out, true_depth, 0.0, 10.0)
+  assert metrics['floater_fraction'] == pytest.approx(1 / 3)  # only 3.9 < 5 - 1
+  assert metrics['near_weight'] == pytest.approx(0.6 / 3.0)
+  empty = evaluation.floater_metrics({'distance': out['distance'], 'acc': np.zeros((2, 2)),
+                                      'near_weight': np.zeros((2, 2))}, np.zeros((2, 2)), 0, 1)
+  assert empty == {'near_weight': 0.0}  # no true depth, no opacity: no NaN
+
+
+def test_mean_metrics_skip_images_without_a_metric():
+  per_image = [{'name': 'a', 'psnr': 10.0, 'depth_mae': 0.5}, {'name': 'b', 'psnr': 20.0},
+               {'name': 'c', 'psnr': 30.0, 'depth_mae': 1.5, 'lpips': None}]
+  assert evaluation.mean_metrics(per_image) == {'psnr': 20.0, 'depth_mae': 1.0}
+
+
+def test_cost_metrics_state_the_checkpoints_training_time():
+  record = {'train_seconds': 12.5, 'compile_seconds': 3.0, 'eval_seconds': 1.0}
+  assert evaluation.cost_metrics(record, 40) == {
+      'train_steps': 40, 'train_seconds': 12.5, 'compile_seconds': 3.0, 'train_eval_seconds': 1.0}
+  assert evaluation.cost_metrics(None, 40)['train_seconds'] is None

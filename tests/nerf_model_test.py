@@ -13,6 +13,7 @@ from internal import encoding
 from internal import models
 from internal import nerf_model
 from internal import schedules
+from internal import train_clock
 from internal import train_utils
 from internal.synthetic import scenes
 from internal.synthetic import writers
@@ -216,7 +217,7 @@ def test_blender_8_nerf_trains_and_stops_at_its_time_budget(blender_scene, tmp_p
   """A fake clock that advances 1 s per reading: the clock starts after step 1, so a 3.5 s
   budget stops training after step 5 (4 readings later), with a checkpoint there."""
   ticks = iter(range(1000))
-  monkeypatch.setattr(train_script.WallClock, 'now', staticmethod(lambda: float(next(ticks))))
+  monkeypatch.setattr(train_clock.WallClock, 'now', staticmethod(lambda: float(next(ticks))))
   state, config, log = tiny_runs.train_tiny(['blender_8_nerf'], [
       f"Config.data_dir = '{blender_scene}'", f"Config.checkpoint_dir = '{tmp_path}/run'",
       'Config.num_train_views = 3', 'Config.precrop_steps = 3', 'Config.max_steps = 8',

@@ -151,3 +151,17 @@ def test_gradients_match_finite_differences_of_the_float64_reference(white_backg
   np.testing.assert_allclose(g_density, fd, rtol=1e-4, atol=1e-5)
   analytic = ref.composite_grad_density(rgb, density, t_vals, directions, white_background)
   np.testing.assert_allclose(analytic, fd, rtol=1e-6, atol=1e-8)
+
+
+def test_near_weight_sums_the_samples_whose_midpoint_is_in_the_near_span():
+  # Ray 0: edges 0..1 in 4 intervals (midpoints .125 .375 .625 .875); span 0.3 of [0, 1] keeps
+  # the first sample only. Ray 1: [2, 6], span 0.5 -> edge 4 keeps midpoints 2.5 and 3.5.
+  t_vals = jnp.array([[0.0, 0.25, 0.5, 0.75, 1.0], [2.0, 3.0, 4.0, 5.0, 6.0]])
+  weights = jnp.array([[0.1, 0.2, 0.3, 0.4], [0.05, 0.15, 0.5, 0.2]])
+  near, far = t_vals[:, 0], t_vals[:, -1]
+  got = rendering.near_weight(weights, t_vals, near, far, jnp.array([0.3, 0.5])[:, None][:, 0])
+  np.testing.assert_allclose(got, [0.1, 0.2], rtol=1e-6)
+  # Span 0: nothing; span 1: the whole opacity.
+  np.testing.assert_allclose(rendering.near_weight(weights, t_vals, near, far, 0.0), [0, 0])
+  np.testing.assert_allclose(rendering.near_weight(weights, t_vals, near, far, 1.0),
+                             weights.sum(-1), rtol=1e-6)

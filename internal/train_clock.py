@@ -1,0 +1,108 @@
+"""Training wall time: measured around the train step, kept per checkpoint beside the checkpoints.
+
+`<checkpoint_dir>/train_clock.json` maps each checkpointed step to the training time that
+produced it, so eval.py can state a result's cost and a resumed run keeps counting:
+
+    {"steps": {"250": {"train_seconds": 61.2, "compile_seconds": 7.9, "eval_seconds": 3.1}}}
+
+train_seconds excludes the first (compiling) step of each process and the periodic evaluations;
+those are compile_seconds and eval_seconds (summed over resumes). The file is replaced atomically.
+"""
+import json
+import os
+import time
+
+import jax
+
+CLOCK_FILE = 'train_clock.json'
+
+
+def read_records(checkpoint_dir):
+  """{step: record} of a run, {} when it has no clock file (runs trained before it existed)."""
+  path = os.path.join(checkpoint_dir, CLOCK_FILE)
+  if not os.path.isfile(path):
+    return {}
+  try:
+    with open(path) as f:
+      return {int(step): record for step, record in json.load(f)['steps'].items()}
+  except (ValueError, KeyError, TypeError) as e:
+    raise ValueError(f'{path} is not a train clock file ({e}); delete it to start the clock '
+                     'from zero.') from None
+
+
+def record_for(checkpoint_dir, step):
+  """The clock record of `step`, or None."""
+  return read_records(checkpoint_dir).get(int(step))
+
+
+def write_record(checkpoint_dir, step, record):
+  """Adds {step: record} to the run's clock file (write to a temporary file, then rename)."""
+  records = read_records(checkpoint_dir)
+  records[int(step)] = dict(record)
+  path = os.path.join(checkpoint_dir, CLOCK_FILE)
+  tmp = f'{path}.tmp{os.getpid()}'
+  with open(tmp, 'w') as f:
+    json.dump({'steps': {str(k): records[k] for k in sorted(records)}}, f, indent=1)
+  os.replace(tmp, path)
+
+
+class WallClock:
+  """Training time of a run: from the end of this process's first (compiling) step, plus what
+  the resumed checkpoint had already spent, minus the time spent in `paused()` blocks.
+
+  `sync` (a time budget or timed evaluations): every step waits for the device, so the time
+  measured is the time computed, not the time dispatched. Without it the clock is read only at
+  the host syncs the loop makes anyway (stats, checkpoints).
+  """
+  now = staticmethod(time.perf_counter)
+
+  def __init__(self, max_seconds=None, resumed=None, sync=False):
+    resumed = resumed or {}
+    self.max_seconds = max_seconds
+    self.sync = sync or max_seconds is not None
+    self.offset = float(resumed.get('train_seconds', 0.0))
+    self.compile_seconds = float(resumed.get('compile_seconds', 0.0))
+    self.eval_seconds = float(resumed.get('eval_seconds', 0.0))
+    self.created = self.now()
+    self.start = None
+    self._paused = 0.0
+
+  def step_done(self, state, first):
+    """Call after each step (`first`: this process's first, compiling, step); returns the
+    training seconds so far (one clock reading per step)."""
+    if self.sync or first:
+      jax.block_until_ready(state.step)
+    if first:
+      self.start = self.now()
+      self.compile_seconds += self.start - self.created
+      return self.offset
+    return self.train_seconds()
+
+  def train_seconds(self):
+    """Training time so far (the offset of a resumed run included)."""
+    if self.start is None:
+      return self.offset
+    return self.offset + self.now() - self.start - self._paused
+
+  def expired(self, train_seconds):
+    """True once Config.max_train_seconds of training are spent."""
+    return self.max_seconds is not None and train_seconds >= self.max_seconds
+
+  def record(self, train_seconds):
+    """The clock file record of a step reached after `train_seconds`."""
+    return {'train_seconds': train_seconds, 'compile_seconds': self.compile_seconds,
+            'eval_seconds': self.eval_seconds}
+
+  def paused(self):
+    """Context manager: time inside it (an evaluation) is eval time, not training time."""
+    clock = self
+
+    class _Pause:
+      def __enter__(self):
+        self.begin = clock.now()
+
+      def __exit__(self, *exc):
+        spent = clock.now() - self.begin
+        clock._paused += spent
+        clock.eval_seconds += spent
+    return _Pause()

@@ -1,0 +1,101 @@
+"""The accuracy-vs-time study driver in quick mode: trains, scores at fixed training times,
+writes points.csv and the report, and skips finished runs when started again."""
+import csv
+import dataclasses
+import json
+import os
+
+import numpy as np
+import pytest
+
+from scripts import study
+from scripts import study_report
+
+
+@pytest.fixture(scope='module')
+def quick_study(tmp_path_factory):
+  out = str(tmp_path_factory.mktemp('study'))
+  rows = study.study(out, quick=True, report_dir=os.path.join(out, 'report'))
+  return out, rows
+
+
+def test_every_run_is_scored_at_its_training_times(quick_study):
+  out, rows = quick_study
+  with open(os.path.join(out, 'points.csv')) as f:
+    points = list(csv.DictReader(f))
+  assert len(points) == len(rows) == len(study.quick_grid()) * len(study.QUICK_SCALE.eval_fractions)
+  assert tuple(points[0]) == study.COLUMNS
+  budget = study.QUICK_SCALE.budget_seconds
+  for run in study.quick_grid():
+    mine = [p for p in points if p['run'] == run.name]
+    seconds = [float(p['train_seconds']) for p in mine]
+    steps = [int(p['step']) for p in mine]
+    assert [int(p['final']) for p in mine] == [0] * (len(mine) - 1) + [1]
+    assert seconds == sorted(seconds) and steps == sorted(steps) and steps[0] >= 1
+    # Each evaluation happens once the clock passes its time (one step late at most), and
+    # training stops at the budget or at max_steps (planned from the pilot to end there).
+    for fraction, value in zip(study.QUICK_SCALE.eval_fractions[:-1], seconds):
+      assert value >= fraction * budget
+    assert seconds[-1] <= budget + 1.0
+    for p in mine:
+      for key in ('psnr', 'ssim', 'depth_mae', 'near_weight', 'floater_fraction',
+                  'compile_seconds', 'ms_per_step', 'render_seconds_per_image'):
+        assert np.isfinite(float(p[key])), (run.name, key, p[key])
+      assert 0 <= float(p['near_weight']) <= 1 and 0 <= float(p['floater_fraction']) <= 1
+      assert p['scene_kind'] == run.kind and p['method'] == run.knobs.method
+  # eval.py's metrics.json carries the cost of the checkpoint it scored.
+  run_dir = os.path.join(out, 'runs', 'dtu_3v_mipnerf')
+  with open(os.path.join(run_dir, 'metrics.json')) as f:
+    mean = json.load(f)['mean']
+  assert mean['train_steps'] == mean['step'] and mean['train_seconds'] > 0
+  assert mean['render_seconds'] > 0 and mean['compile_seconds'] > 0
+
+
+def test_the_report_is_written(quick_study):
+  out, _ = quick_study
+  report = os.path.join(out, 'report')
+  assert os.path.getsize(os.path.join(report, 'quality_vs_time.png')) > 5000
+  results = open(os.path.join(report, 'results.md')).read()
+  assert 'num_samples 8 instead of 4' in results  # the quick grid's one knob
+
+
+def test_a_finished_study_is_not_trained_again(quick_study, monkeypatch):
+  out, rows = quick_study
+  def fail(config):
+    raise AssertionError(f'{config.checkpoint_dir} trained again')
+  monkeypatch.setattr(study.train_script, 'train', fail)
+  assert study.study(out, quick=True) == rows
+  progress = json.load(open(os.path.join(out, 'progress.json')))
+  assert progress['runs_done'] == progress['runs_total'] == len(study.quick_grid())
+
+
+def test_the_default_grid_covers_every_part_once_per_setting():
+  grid = study.default_grid()
+  names = [run.name for run in grid]
+  assert len(names) == len(set(names))
+  parts = {part for run in grid for part in run.parts}
+  assert parts == {'views', 'samples', 'batch', 'width', 'precision', 'occ', 'mask_order',
+                   'regnerf', 'reg_length', 'fixed_ratio', 'seeds'}
+  base = {run.name: run for run in grid}['dtu_3v_freenerf']
+  assert base.knobs == study.Knobs() and {'views', 'samples', 'seeds'} <= set(base.parts)
+  views = [run for run in grid if 'views' in run.parts]
+  assert sorted({(r.kind, r.views, r.knobs.method) for r in views}) == sorted(
+      (k, v, m) for k in study.SCENE_KINDS for v in study.VIEW_COUNTS
+      for m in ('freenerf', 'mipnerf'))
+
+
+def test_the_reports_defaults_are_the_drivers_base_run():
+  knobs = dataclasses.asdict(study.Knobs())
+  for key, value in study_report.DEFAULTS.items():
+    if key != 'num_views':
+      assert knobs[key] == value, key
+
+
+def test_every_run_config_parses():
+  folders = {kind: f'/data/{kind}' for kind in study.SCENE_KINDS}
+  for run in study.default_grid():
+    config = study.load_run_config(run, study.Scale(), folders, '/tmp/x')
+    assert config.batch_size == run.knobs.batch_size
+    assert (config.freq_reg and config.freq_reg_mode == run.knobs.mask_mode) == (
+        run.knobs.method == 'freenerf')
+    assert config.method_name in (None, 'mipnerf', 'regnerf')

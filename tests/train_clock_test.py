@@ -1,0 +1,90 @@
+"""The training clock: what it counts (not compilation, not evaluations), its file, and resumes."""
+import json
+import os
+
+import numpy as np
+import pytest
+
+from internal import train_clock
+from tests import tiny_runs
+
+
+class FakeState:
+  step = np.int32(0)
+
+
+@pytest.fixture
+def fake_time(monkeypatch):
+  """A clock whose readings the test sets."""
+  now = [100.0]
+  monkeypatch.setattr(train_clock.WallClock, 'now', staticmethod(lambda: now[0]))
+  return now
+
+
+def test_clock_excludes_the_compiling_step_and_pauses(fake_time):
+  clock = train_clock.WallClock(max_seconds=10.0)
+  fake_time[0] = 107.0  # The first step (compiling) ends 7 s after the clock was made.
+  assert clock.step_done(FakeState(), first=True) == 0.0
+  assert clock.compile_seconds == 7.0
+  fake_time[0] = 110.0
+  assert clock.step_done(FakeState(), first=False) == 3.0
+  with clock.paused():
+    fake_time[0] = 150.0  # A 40 s evaluation.
+  fake_time[0] = 152.0
+  seconds = clock.step_done(FakeState(), first=False)
+  assert seconds == 5.0 and clock.eval_seconds == 40.0 and not clock.expired(seconds)
+  fake_time[0] = 157.0
+  seconds = clock.step_done(FakeState(), first=False)
+  assert seconds == 10.0 and clock.expired(seconds)
+  assert clock.record(seconds) == {'train_seconds': 10.0, 'compile_seconds': 7.0,
+                                   'eval_seconds': 40.0}
+
+
+def test_a_resumed_clock_continues_from_the_checkpoints_record(fake_time):
+  resumed = {'train_seconds': 20.0, 'compile_seconds': 5.0, 'eval_seconds': 2.0}
+  clock = train_clock.WallClock(max_seconds=21.0, resumed=resumed)
+  assert clock.sync
+  fake_time[0] = 104.0
+  assert clock.step_done(FakeState(), first=True) == 20.0
+  fake_time[0] = 105.5
+  seconds = clock.step_done(FakeState(), first=False)
+  assert seconds == 21.5 and clock.expired(seconds) and clock.compile_seconds == 9.0
+  assert not train_clock.WallClock().expired(1e9)  # no budget, never out of time
+
+
+def test_records_round_trip_and_replace_the_file_atomically(tmp_path):
+  assert train_clock.read_records(str(tmp_path)) == {}
+  train_clock.write_record(str(tmp_path), 250, {'train_seconds': 1.5})
+  train_clock.write_record(str(tmp_path), 100, {'train_seconds': 0.5})
+  train_clock.write_record(str(tmp_path), 250, {'train_seconds': 1.75})
+  assert train_clock.read_records(str(tmp_path)) == {100: {'train_seconds': 0.5},
+                                                     250: {'train_seconds': 1.75}}
+  assert train_clock.record_for(str(tmp_path), 100) == {'train_seconds': 0.5}
+  assert train_clock.record_for(str(tmp_path), 7) is None
+  assert os.listdir(tmp_path) == [train_clock.CLOCK_FILE]  # no temporary file left behind
+
+
+def test_a_corrupt_clock_file_names_itself(tmp_path):
+  (tmp_path / train_clock.CLOCK_FILE).write_text('{"stepz": 1}')
+  with pytest.raises(ValueError, match='train_clock.json is not a train clock file'):
+    train_clock.read_records(str(tmp_path))
+
+
+def test_training_writes_a_record_per_checkpoint_and_a_resume_keeps_counting(tmp_path):
+  from internal.synthetic import scenes, writers
+  data = str(tmp_path / 'data')
+  writers.write_scene(scenes.get_scene('spheres'), data, 16, num_train=100, num_val=1,
+                      num_test=2)
+  common = [f"Config.data_dir = '{data}'", f"Config.checkpoint_dir = '{tmp_path}/run'",
+            'Config.num_train_views = 3', 'Config.checkpoint_every = 3']
+  tiny_runs.train_tiny(['blender_8_freenerf'], common + ['Config.max_steps = 3'])
+  first = train_clock.read_records(f'{tmp_path}/run')
+  assert sorted(first) == [3] and first[3]['compile_seconds'] > 0
+  tiny_runs.train_tiny(['blender_8_freenerf'], common + ['Config.max_steps = 6'])
+  records = train_clock.read_records(f'{tmp_path}/run')
+  assert sorted(records) == [3, 6]
+  assert records[6]['train_seconds'] > records[3]['train_seconds']
+  # Two processes compiled: the resumed one adds its compile time to the first one's.
+  assert records[6]['compile_seconds'] > records[3]['compile_seconds']
+  with open(f'{tmp_path}/run/{train_clock.CLOCK_FILE}') as f:
+    assert set(json.load(f)['steps']) == {'3', '6'}
