@@ -1,10 +1,13 @@
 """The benchmark suite (not a test): train-step speed, memory and achieved FLOP/s per setting.
 
-    python -m benchmarks.suite [--quick] [--out-dir benchmarks/results]
+    python -m benchmarks.suite [--quick] [--steps 3] [--settings NAME ...] [--no-bf16-pair]
+                               [--out-dir benchmarks/results]
 
 Writes suite.json and suite.md. Every measurement runs in its own subprocess, so peak memory
 (ru_maxrss) belongs to that setting alone; the machine's limit (dense float32 matmul rates) is
-measured in the same run. Step times are medians after a warm-up step.
+measured in the same run. Step times are medians after a warm-up step. The bfloat16 speed-up is
+also measured side by side (float32 and bfloat16 steps alternated in one process,
+benchmarks/bf16_speed.py), which is less noisy than the ratio of two settings' processes.
 """
 import argparse
 import json
@@ -23,6 +26,7 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 SETTINGS = {
     'paper_4096x128': (4096, 128, {}, {}),
     'paper_4096x128_accum4': (4096, 128, {}, {'grad_accum_steps': 4}),
+    'paper_4096x128_accum8': (4096, 128, {}, {'grad_accum_steps': 8}),
     'ablation_1024x128': (1024, 128, {}, {}),
     'release_ref_1024x64': (1024, 64, {}, {}),
     'release_ref_1024x64_mipnerf': (1024, 64, {}, {'freq_reg': False, 'occ_reg_mult': 0.0}),
@@ -74,12 +78,13 @@ def time_calls(fn, num_calls):
   return float(np.median(times))
 
 
-def measure_step(name, steps):
-  """One setting in this process: step time, the MLP-only time of the same shapes, peak memory."""
+def measure_step(name, steps, quick=False):
+  """One setting in this process: step time, the MLP-only time of the same shapes, peak memory.
+  `quick` takes the QUICK (tiny) shapes of the setting."""
   import jax
   import jax.numpy as jnp
   from internal import train_utils
-  rays, samples, model_over, config_over = (QUICK if name in QUICK and steps < 3 else SETTINGS)[name]
+  rays, samples, model_over, config_over = (QUICK if quick else SETTINGS)[name]
   config, model, batch = build(rays, samples, model_over, config_over)
   batch = jax.device_put(batch)
   state = train_utils.create_train_state(model, config,
@@ -158,6 +163,13 @@ def measure_render(chunk=4096):
           'peak_rss_gb': resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20}
 
 
+def measure_bf16_pair(steps):
+  """float32 and bfloat16 train steps at 1024 x 64, alternated in this process (less noisy than
+  the ratio of two settings measured in different processes)."""
+  from benchmarks import bf16_speed
+  return bf16_speed.run(1024, 64, max(steps, 3), mlp_only=False, with_autodiff=False)
+
+
 def run_child(args):
   """Runs one measurement in a fresh process and returns its JSON."""
   cmd = [sys.executable, '-m', 'benchmarks.suite'] + args
@@ -195,12 +207,20 @@ def markdown(result):
                  f"{r['ms_per_step']:.0f} | {r['rays_per_s']:.0f} | {r['samples_per_s']:.0f} | "
                  f"{r['mlp_tflop_per_step']:.3f} | {r['achieved_gflops']:.0f} | "
                  f"{r['step_over_mlp_only']:.3f} | {r['peak_rss_gb']:.2f} |")
+  others = [r for r in result['steps'] if r.get('run', {}).get('date', m['date']) != m['date']]
+  for r in others:
+    lim = r['run']['limits']
+    lines.append('')
+    lines.append(f"Row {r['setting']} is from a later run ({r['run']['date']}, commit "
+                 f"{r['run']['commit']}; that run's limits: 2048^2 matmul "
+                 f"{lim['matmul_2048_gflops']:.0f} GFLOP/s, 65536x256 layer "
+                 f"{lim['layer_65536x256x256_gflops']:.0f} GFLOP/s).")
   lines += [''] + [f'- {k}: {v:.4f}' if isinstance(v, float) else f'- {k}: {v}'
                    for k, v in result['derived'].items()]
   return '\n'.join(lines) + '\n'
 
 
-def derived(steps, render):
+def derived(steps, render, bf16_pair=None):
   by = {r['setting']: r for r in steps}
   out = {'render_rays_per_s_chunk4096': render['render_rays_per_s']}
   ref = by.get('release_ref_1024x64')
@@ -209,9 +229,14 @@ def derived(steps, render):
                                               by['release_ref_1024x64_mipnerf']['ms_per_step'])
   if ref and 'release_ref_1024x64_bf16' in by:
     out['bf16_speedup'] = ref['ms_per_step'] / by['release_ref_1024x64_bf16']['ms_per_step']
-  if 'paper_4096x128' in by and 'paper_4096x128_accum4' in by:
-    out['accum4_time_cost'] = (by['paper_4096x128_accum4']['ms_per_step'] /
-                               by['paper_4096x128']['ms_per_step'])
+  for micro in (4, 8):
+    if 'paper_4096x128' in by and f'paper_4096x128_accum{micro}' in by:
+      out[f'accum{micro}_time_cost'] = (by[f'paper_4096x128_accum{micro}']['ms_per_step'] /
+                                        by['paper_4096x128']['ms_per_step'])
+  if bf16_pair:
+    out['bf16_speedup_side_by_side'] = bf16_pair['bfloat16']['speedup_vs_float32']
+    out['bf16_speedup_side_by_side_per_round_median'] = float(
+        np.median(bf16_pair['bfloat16']['per_round_speedups']))
   if ref and 'release_ref_1024x64_remat' in by:
     out['remat_time_cost'] = by['release_ref_1024x64_remat']['ms_per_step'] / ref['ms_per_step']
   return out
@@ -222,24 +247,58 @@ def main():
   parser.add_argument('--quick', action='store_true', help='two tiny settings (smoke check)')
   parser.add_argument('--steps', type=int, default=3, help='timed steps per setting')
   parser.add_argument('--out-dir', default=os.path.join(ROOT, 'benchmarks', 'results'))
+  parser.add_argument('--settings', nargs='+', choices=list(SETTINGS), default=None,
+                      help='only these settings (default: all); e.g. the paper setting with '
+                           'gradient accumulation: --settings paper_4096x128_accum4 '
+                           'paper_4096x128_accum8 --steps 2 --out-dir /tmp/accum')
+  parser.add_argument('--no-bf16-pair', action='store_true',
+                      help='skip the side-by-side float32 / bfloat16 step timing')
+  parser.add_argument('--no-render', action='store_true', help='skip the eval render rate')
+  parser.add_argument('--merge', action='store_true',
+                      help="merge into out-dir's suite.json: replace its rows of the settings "
+                           'measured now (each row keeps the date and limits of its run)')
   parser.add_argument('--child', nargs='+', help=argparse.SUPPRESS)
   args = parser.parse_args()
   if args.child:
     kind = args.child[0]
-    result = {'step': lambda: measure_step(args.child[1], int(args.child[2])),
-              'matmul': measure_matmul, 'render': measure_render}[kind]()
+    result = {'step': lambda: measure_step(args.child[1], int(args.child[2]),
+                                           args.child[3:] == ['quick']),
+              'matmul': measure_matmul, 'render': measure_render,
+              'bf16pair': lambda: measure_bf16_pair(int(args.child[1]))}[kind]()
     print(json.dumps(result))
     return
-  names = list(QUICK) if args.quick else list(SETTINGS)
+  names = list(QUICK) if args.quick else (args.settings or list(SETTINGS))
   steps_arg = '1' if args.quick else str(args.steps)
   result = {'machine': machine_info(), 'limits': run_child(['--child', 'matmul'])}
+  if not args.quick and not args.no_bf16_pair:
+    print('measuring float32 / bfloat16 side by side ...', flush=True)
+    result['bf16_pair'] = run_child(['--child', 'bf16pair', steps_arg])
   result['steps'] = []
   for name in names:
     print(f'measuring {name} ...', flush=True)
-    result['steps'].append(run_child(['--child', 'step', name, steps_arg]))
-  result['render'] = run_child(['--child', 'render']) if not args.quick else {
+    result['steps'].append(run_child(['--child', 'step', name, steps_arg] +
+                                     (['quick'] if args.quick else [])))
+  for row in result['steps']:
+    row['run'] = {'date': result['machine']['date'], 'commit': result['machine']['commit'],
+                  'limits': result['limits']}
+  skip_render = args.quick or args.no_render
+  result['render'] = run_child(['--child', 'render']) if not skip_render else {
       'render_rays_per_s': float('nan')}
-  result['derived'] = derived(result['steps'], result['render'])
+  if args.merge:
+    with open(os.path.join(args.out_dir, 'suite.json')) as f:
+      old = json.load(f)
+    new_rows = {r['setting']: r for r in result['steps']}
+    for row in old['steps']:
+      row.setdefault('run', {'date': old['machine']['date'], 'commit': old['machine']['commit'],
+                             'limits': old['limits']})
+    merged = [new_rows.pop(r['setting'], r) for r in old['steps']] + list(new_rows.values())
+    if skip_render:
+      result['render'] = old['render']
+    if 'bf16_pair' not in result and 'bf16_pair' in old:
+      result['bf16_pair'] = old['bf16_pair']
+    result['merged_into'] = {'machine': old['machine'], 'limits': old['limits']}
+    result['machine'], result['limits'], result['steps'] = old['machine'], old['limits'], merged
+  result['derived'] = derived(result['steps'], result['render'], result.get('bf16_pair'))
   os.makedirs(args.out_dir, exist_ok=True)
   with open(os.path.join(args.out_dir, 'suite.json'), 'w') as f:
     json.dump(result, f, indent=2)

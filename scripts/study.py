@@ -7,8 +7,9 @@ Resumable: a finished run is skipped, an interrupted one resumes from its last t
 (train.py keeps the training clock in train_clock.json). `--background` detaches the study and
 logs to OUT/study.log; `--status` prints how far it is. Every run trains for the same training
 time (Scale.budget_seconds): its max_steps comes from a short pilot run of its speed class
-(seconds per step after compilation), so its schedules (learning rate, frequency mask, ...) end
-at the budget, and Config.max_train_seconds stops it there if it runs slower.
+(seconds per step after compilation, STEP_MARGIN below the budget), so its schedules (learning
+rate, frequency mask, ...) end near the budget, and Config.max_train_seconds stops it at the
+budget if it runs much slower. Run it alone on the machine: the time axis is wall time.
 """
 import argparse
 import csv
@@ -23,6 +24,7 @@ import time
 from typing import Optional, Tuple
 
 import jax
+import numpy as np
 import tqdm
 
 import train as train_script
@@ -35,7 +37,7 @@ from internal.synthetic import writers
 # on a table (DTU layout, scan 8), forward-facing (LLFF layout, NDC).
 SCENE_KINDS = {'blender': 'spheres', 'dtu': 'table', 'llff': 'forward'}
 VIEW_COUNTS = (3, 6, 9)
-DTU_TEST_IDS = (1, 10, 15, 29, 35, 45)  # Six of the pixelNeRF split's DTU test views.
+DTU_TEST_IDS = (1, 15, 29, 45)  # Four of the pixelNeRF split's DTU test views, spread out.
 
 
 @dataclasses.dataclass(frozen=True)
@@ -66,16 +68,16 @@ class Run:
 class Scale:
   """How big the study is: scene size, training time per run, evaluation times."""
   res: int = 48  # Image width of the generated scenes (DTU/LLFF height: 3/4 of it).
-  budget_seconds: float = 40.0  # Training time of every run (compilation and scoring excluded).
-  eval_fractions: Tuple[float, ...] = (0.125, 0.25, 0.5, 1.0)  # Scored at these budget fractions.
-  pilot_steps: int = 24  # Steps of a speed class's pilot run.
-  num_test_views: int = 6  # Blender test views (DTU: DTU_TEST_IDS; LLFF: every 8th of 24).
+  budget_seconds: float = 50.0  # Training time of every run (compilation and scoring excluded).
+  eval_fractions: Tuple[float, ...] = (0.25, 0.5, 1.0)  # Scored at these budget fractions.
+  pilot_steps: int = 30  # Steps of a speed class's pilot run.
+  num_test_views: int = 4  # Blender and DTU test views (LLFF: every 8th of 24).
   blender_train_frames: int = 100
   mlp_depth: int = 4
   compute_lpips: bool = True
 
 
-QUICK_SCALE = Scale(res=32, budget_seconds=1.5, eval_fractions=(0.5, 1.0), pilot_steps=4,
+QUICK_SCALE = Scale(res=32, budget_seconds=1.5, eval_fractions=(0.5, 1.0), pilot_steps=10,
                     num_test_views=2, blender_train_frames=100, mlp_depth=1, compute_lpips=False)
 # Quick mode: the default scale's knob values would make tiny runs slow; these keep it tiny.
 QUICK_BASE = Knobs(num_samples=4, batch_size=64, net_width=8)
@@ -220,6 +222,12 @@ def load_run_config(run, scale, folders, run_dir, extra=()):
                              run_bindings(run, scale, folders[run.kind], run_dir) + list(extra))
 
 
+PILOT_INTERVAL = 5  # Steps per timed interval of a pilot run.
+# Planned steps = budget / pilot rate x this: a run a little slower than its pilot still ends its
+# schedules (at a slightly shorter training time) rather than being cut off before they end.
+STEP_MARGIN = 0.95
+
+
 def pilot_seconds_per_step(run, scale, folders, out, cache):
   """Seconds per step (after compilation) of `run`'s speed class, from a pilot run; cached in
   OUT/pilots.json."""
@@ -230,13 +238,14 @@ def pilot_seconds_per_step(run, scale, folders, out, cache):
   shutil.rmtree(run_dir, ignore_errors=True)
   steps = scale.pilot_steps
   config = load_run_config(run, scale, folders, run_dir, [
-      f'Config.max_steps = {steps}', f'Config.print_every = {steps // 2}',
+      f'Config.max_steps = {steps}', f'Config.print_every = {PILOT_INTERVAL}',
       'Config.compute_lpips = False',
       'Config.max_train_seconds = 1e9'])  # A budget makes every step sync, as in the real run.
   train_script.train(config)
   logged = logging_utils.read_scalars(os.path.join(run_dir, 'train'), 'train/seconds_per_step')
   shutil.rmtree(run_dir, ignore_errors=True)
-  cache[key] = float(logged[max(logged)])
+  # The median interval after the first (which compiles) resists a stall of the machine.
+  cache[key] = float(np.median([logged[step] for step in sorted(logged)[1:]]))
   _write_json(os.path.join(out, 'pilots.json'), cache)
   return cache[key]
 
@@ -300,7 +309,7 @@ def train_run(run, scale, folders, out, pilots):
   if os.path.isfile(done):
     return _read_json(done, [])
   rate = pilot_seconds_per_step(run, scale, folders, out, pilots)
-  max_steps = max(2, int(scale.budget_seconds / rate))
+  max_steps = max(2, int(STEP_MARGIN * scale.budget_seconds / rate))
   evals = tuple(round(f * scale.budget_seconds, 3) for f in scale.eval_fractions)
   config = load_run_config(run, scale, folders, run_dir, [
       f'Config.max_steps = {max_steps}', f'Config.max_train_seconds = {scale.budget_seconds}',
