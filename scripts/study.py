@@ -37,6 +37,8 @@ from internal.synthetic import writers
 # on a table (DTU layout, scan 8), forward-facing (LLFF layout, NDC).
 SCENE_KINDS = {'blender': 'spheres', 'dtu': 'table', 'llff': 'forward'}
 VIEW_COUNTS = (3, 6, 9)
+# L_occ's M scaled from the paper's (DTU 10, LLFF / Blender 20 of 128 samples) to 32 samples.
+OCC_RANGE_SCALED = {'blender': 5, 'dtu': 3, 'llff': 5}
 DTU_TEST_IDS = (1, 15, 29, 45)  # Four of the pixelNeRF split's DTU test views, spread out.
 
 
@@ -52,6 +54,8 @@ class Knobs:
   mask_mode: str = 'paper'  # FreeNeRF mask: 'paper', 'release_jax' or 'fixed'.
   fixed_ratio: Optional[float] = None  # Visible fraction of mask mode 'fixed'.
   occ_reg_mult: float = 0.01  # FreeNeRF L_occ weight (0: off).
+  occ_reg_range: Optional[int] = None  # L_occ's M; None: the paper config's (10 DTU, 20 others,
+  #   chosen for 128 samples: at 32 samples it spans 4x the share of each ray).
   seed: int = 0
 
 
@@ -128,6 +132,8 @@ def default_grid(base=Knobs()):
     add('reg_length', 'dtu', 3, reg_end_ratio=ratio)
   for ratio in (0.1, 0.25, 0.5, 0.75, 1.0):
     add('fixed_ratio', 'dtu', 3, mask_mode='fixed', fixed_ratio=ratio)
+  for kind in kinds:  # M scaled to the share of the ray it has at 128 samples (added later).
+    add('occ_range', kind, 3, occ_reg_range=OCC_RANGE_SCALED[kind])
   for kind in kinds:
     for method in ('freenerf', 'mipnerf'):
       add('seeds', kind, 3, method=method)
@@ -207,14 +213,18 @@ def run_bindings(run, scale, data_folder, run_dir):
                  f"Config.freq_reg_mode = '{k.mask_mode}'", f'Config.occ_reg_mult = {k.occ_reg_mult}']
     if k.mask_mode == 'fixed':
       bindings += [f'Config.freq_reg_fixed_ratio = {k.fixed_ratio}']
+    if k.occ_reg_range is not None:
+      bindings += [f'Config.occ_reg_range = {k.occ_reg_range}']
   return bindings
 
 
 def speed_key(run):
-  """Runs with the same key train at the same speed (scene kind and regularizer weights do not
-  matter; RegNeRF's patches do)."""
+  """Runs with the same key train at the same speed: regularizer weights do not matter, RegNeRF's
+  patches do, and so does the scene kind (measured: the same model steps in ~75 ms on the
+  Blender-like scene and ~95 ms on the DTU-like one, as resampling follows the scene)."""
   k = run.knobs
-  return (k.method == 'regnerf', k.num_samples, k.batch_size, k.net_width, k.matmul_dtype)
+  return (run.kind, k.method == 'regnerf', k.num_samples, k.batch_size, k.net_width,
+          k.matmul_dtype)
 
 
 def load_run_config(run, scale, folders, run_dir, extra=()):
@@ -266,13 +276,14 @@ def _read_json(path, default):
 
 COLUMNS = ('run', 'seed', 'parts', 'scene_kind', 'num_views', 'method', 'num_samples',
            'batch_size', 'net_width', 'matmul_dtype', 'reg_end_ratio', 'mask_mode', 'fixed_ratio',
-           'occ_reg_mult', 'budget_seconds', 'checkpoint', 'final', 'train_seconds', 'step',
+           'occ_reg_mult', 'occ_reg_range', 'budget_seconds', 'max_steps', 'checkpoint', 'final', 'train_seconds', 'step',
            'compile_seconds', 'ms_per_step', 'psnr', 'ssim', 'lpips', 'depth_mae', 'near_weight',
            'floater_fraction', 'render_seconds_per_image')
 
 
-def run_rows(run, scale, run_dir):
-  """One row per timed evaluation of a finished run (from its eval_step_*/metrics.json)."""
+def run_rows(run, scale, run_dir, max_steps):
+  """One row per timed evaluation of a finished run (from its eval_step_*/metrics.json); the
+  planned `max_steps` tells whether its schedules ended (final step == max_steps)."""
   k = run.knobs
   freenerf = k.method == 'freenerf'
   evals = []
@@ -292,7 +303,8 @@ def run_rows(run, scale, run_dir):
         'mask_mode': k.mask_mode if freenerf else 'none',
         'fixed_ratio': k.fixed_ratio if freenerf and k.mask_mode == 'fixed' else '',
         'occ_reg_mult': k.occ_reg_mult if freenerf else 0.0,
-        'budget_seconds': scale.budget_seconds, 'checkpoint': index,
+        'occ_reg_range': k.occ_reg_range if freenerf and k.occ_reg_range is not None else '',
+        'budget_seconds': scale.budget_seconds, 'max_steps': max_steps, 'checkpoint': index,
         'final': int(index == len(evals) - 1), 'train_seconds': m['train_seconds'],
         'step': m['step'], 'compile_seconds': m['compile_seconds'],
         'ms_per_step': 1000 * m['train_seconds'] / steps_timed, 'psnr': m['psnr'],
@@ -315,7 +327,7 @@ def train_run(run, scale, folders, out, pilots):
       f'Config.max_steps = {max_steps}', f'Config.max_train_seconds = {scale.budget_seconds}',
       f'Config.eval_at_train_seconds = {evals}'])
   train_script.train(config)
-  rows = run_rows(run, scale, run_dir)
+  rows = run_rows(run, scale, run_dir, max_steps)
   _write_json(done, rows)
   return rows
 

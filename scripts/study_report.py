@@ -25,11 +25,11 @@ import numpy as np  # pylint: disable=g-import-not-at-top
 # The base run's settings (FreeNeRF, 3 views, default knobs).
 DEFAULTS = {'method': 'freenerf', 'num_views': 3, 'num_samples': 32, 'batch_size': 256,
             'net_width': 64, 'matmul_dtype': 'float32', 'reg_end_ratio': 0.9,
-            'mask_mode': 'paper', 'occ_reg_mult': 0.01, 'seed': 0}
+            'mask_mode': 'paper', 'occ_reg_mult': 0.01, 'occ_reg_range': None, 'seed': 0}
 # Settings that only FreeNeRF has (mip-NeRF / RegNeRF rows leave them empty or 'none').
-FREENERF_ONLY = ('reg_end_ratio', 'mask_mode', 'fixed_ratio', 'occ_reg_mult')
+FREENERF_ONLY = ('reg_end_ratio', 'mask_mode', 'fixed_ratio', 'occ_reg_mult', 'occ_reg_range')
 INT_COLUMNS = ('seed', 'num_views', 'num_samples', 'batch_size', 'net_width', 'checkpoint',
-               'final', 'step')
+               'final', 'step', 'occ_reg_range')
 FLOAT_COLUMNS = ('reg_end_ratio', 'fixed_ratio', 'occ_reg_mult', 'budget_seconds',
                  'train_seconds', 'compile_seconds', 'ms_per_step', 'psnr', 'ssim', 'lpips',
                  'depth_mae', 'near_weight', 'floater_fraction', 'render_seconds_per_image')
@@ -243,6 +243,8 @@ def run_label(run, base=DEFAULTS):
         labels.append({'release_jax': 'release order'}.get(value, str(value)))
     elif key == 'occ_reg_mult':
       labels.append('no L_occ' if value == 0 else f'occ={value:g}')
+    elif key == 'occ_reg_range':
+      labels.append(f'M={value}')
     elif key == 'seed':
       labels.append(f'seed {value}')
   return ', '.join(labels) or 'base'
@@ -614,7 +616,31 @@ def fig_claim4(runs, out_dir, base=DEFAULTS):
           for kind in kinds for m in mults if (kind, m) in chosen]
   lines = [f'## {title}', '', f'![{title}]({os.path.basename(path)})', '']
   lines += _table(['Scene', 'occ_reg_mult'] + [FORMATS[k][0] for k in keys], rows)
-  return lines, path
+  return lines + occ_range_table(runs, base), path
+
+
+def occ_range_table(runs, base=DEFAULTS):
+  """Part 'occ_range': L_occ with its M scaled to the study's samples vs the config's M.
+
+  near_weight is measured over each run's own span (M of S coarse samples), so only the other
+  columns compare across rows.
+  """
+  scaled = in_part(runs, 'occ_range')
+  if not scaled:
+    return []
+  keys = ('floater_fraction', 'depth_mae', 'psnr', 'lpips', 'near_weight')
+  base_runs = pick_runs([r for r in in_part(runs, 'occ') if _same(r['occ_reg_mult'],
+                                                                  base['occ_reg_mult'])],
+                        lambda r: r['scene_kind'], vary=(), base=base)
+  rows = []
+  for run in sorted(scaled, key=lambda r: SCENE_ORDER.index(r['scene_kind'])):
+    kind = run['scene_kind']
+    if kind in base_runs:
+      rows.append([kind, 'config (paper) M'] + _metric_rows(base_runs[kind], keys))
+    rows.append([kind, f"M = {run['occ_reg_range']}"] + _metric_rows(run, keys))
+  return ['', "L_occ's range M scaled to the study's samples (part 'occ_range'; near weight is "
+          "over each run's own M, so it does not compare across rows):", ''] + _table(
+              ['Scene', 'M'] + [FORMATS[k][0] for k in keys], rows)
 
 
 def fig_claim5(runs, out_dir, base=DEFAULTS):

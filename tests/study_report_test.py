@@ -264,3 +264,15 @@ def test_a_quick_mode_base_is_inferred_from_the_csv(tmp_path):
   assert [line.split(' | ')[1] for line in render.splitlines() if line.startswith('| dtu')] == [
       'mip-NeRF', 'base', 'S=16']
   assert "Skipped: no 3-view FreeNeRF rows of part 'batch'." not in results  # Base only.
+
+
+def test_the_occ_range_table_sets_scaled_m_beside_the_configs_m(tmp_path):
+  rows = run_rows('d_base', 'views;occ', 'dtu', 14.0, depth=0.6)
+  rows += run_rows('d_no_occ', 'occ', 'dtu', 14.5, depth=0.3, occ_reg_mult=0)
+  rows += run_rows('d_m3', 'occ_range', 'dtu', 14.75, depth=0.25, occ_reg_range=3)
+  study_report.write_report(rows, tmp_path)
+  results = (tmp_path / 'results.md').read_text()
+  assert '| dtu | config (paper) M | 0.1000 | 0.6000 | 14.00 |' in results
+  assert '| dtu | M = 3 | 0.1000 | 0.2500 | 14.75 |' in results
+  row = study_report.parse_row(rows[-1])
+  assert study_report.run_label(row, base=TEST_BASE) == 'M=3'

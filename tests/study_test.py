@@ -75,7 +75,7 @@ def test_the_default_grid_covers_every_part_once_per_setting():
   assert len(names) == len(set(names))
   parts = {part for run in grid for part in run.parts}
   assert parts == {'views', 'samples', 'batch', 'width', 'precision', 'occ', 'mask_order',
-                   'regnerf', 'reg_length', 'fixed_ratio', 'seeds'}
+                   'regnerf', 'reg_length', 'fixed_ratio', 'seeds', 'occ_range'}
   base = {run.name: run for run in grid}['dtu_3v_freenerf']
   assert base.knobs == study.Knobs() and {'views', 'samples', 'seeds'} <= set(base.parts)
   views = [run for run in grid if 'views' in run.parts]
