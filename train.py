@@ -70,17 +70,22 @@ def train(config):
   step_fn = train_utils.make_train_step(model, config, patch_camera)
   if not config.debug_disable_jit:
     step_fn = parallel.jit_train_step(step_fn, mesh, num_extra_args=1)
-  render_fn = render_utils.make_render_fn(model, config) if config.visualize_every else None
   clock = train_clock.WallClock(config.max_train_seconds, resumed,
                                 sync=bool(config.eval_at_train_seconds))
   eval_times = timed_evaluations(config, clock.offset)
   evaluator = evaluation.Evaluator(config, model, mesh, progress=False) if eval_times else None
   last_eval_step = None
+  render_fn = None
+  if config.visualize_every:  # The evaluator's render function when there is one: one compile.
+    render_fn = evaluator.render_fn if evaluator else render_utils.make_render_fn(model, config)
+
+  def write_clock(step, seconds):
+    if jax.process_index() == 0:
+      train_clock.write_record(config.checkpoint_dir, step, clock.record(seconds))
 
   def save_checkpoint(step, seconds):
     checkpointer.save(state)
-    if jax.process_index() == 0:
-      train_clock.write_record(config.checkpoint_dir, step, clock.record(seconds))
+    write_clock(step, seconds)
   # The batch stream depends on (seed, resume step, host), so a resumed run is reproducible and
   # every host draws its own rays of the global batch.
   sampler = datasets.BatchSampler(datasets.RayDataset.from_views(train_views), local_batch,
@@ -88,7 +93,7 @@ def train(config):
                                   precrop_steps=config.precrop_steps,
                                   precrop_fraction=config.precrop_fraction, start_step=start)
   bar = tqdm.tqdm(total=config.max_steps, initial=start, desc='train', dynamic_ncols=True)
-  last_time, last_step = time.time(), start
+  last_step, last_seconds = start, clock.offset
   put = lambda batch: parallel.shard_batch(batch, mesh)  # on the prefetch thread
   with datasets.prefetch(sampler, depth=3, put_fn=put) as batches:
     for step in range(start + 1, config.max_steps + 1):
@@ -101,22 +106,27 @@ def train(config):
               'reached.')
       if step % config.print_every == 0 or last:
         stats = jax.device_get(stats)  # The only host sync: every print_every steps.
-        elapsed = time.time() - last_time
-        rays_per_s = (step - last_step) * config.batch_size / max(elapsed, 1e-9)
-        stats.update(rays_per_s=rays_per_s, seconds_per_step=elapsed / (step - last_step),
-                     train_seconds=seconds, compile_seconds=clock.compile_seconds)
+        if not clock.sync:  # Read the clock after the sync: the time computed, not dispatched.
+          seconds = clock.train_seconds()
+        # Rates from the training clock: evaluations and the compiling step are not in them.
+        timed_steps = step - last_step - (1 if last_step == start else 0)
+        if timed_steps > 0:
+          seconds_per_step = max(seconds - last_seconds, 1e-9) / timed_steps
+          stats.update(seconds_per_step=seconds_per_step,
+                       rays_per_s=config.batch_size / seconds_per_step)
+        stats.update(train_seconds=seconds, compile_seconds=clock.compile_seconds)
         logger.scalars(step, stats, prefix='train/')
         bar.set_postfix(loss=f"{stats['loss']:.4f}", psnr=f"{stats['psnr_level1']:.2f}",
-                        rays_s=f'{rays_per_s:.0f}')
+                        rays_s=f"{stats.get('rays_per_s', 0.0):.0f}")
         bar.update(step - last_step)
-        last_time, last_step = time.time(), step
+        last_step, last_seconds = step, seconds
       timed_eval = evaluator is not None and step != last_eval_step and (
           (eval_times and seconds >= eval_times[0]) or last)
       if timed_eval:
         with clock.paused():  # Checkpointing and scoring are not training time.
           save_checkpoint(step, seconds)
           summary = evaluator(state.params, step, clock.record(seconds))
-        save_checkpoint(step, seconds)  # The record again, with this evaluation's time.
+        write_clock(step, seconds)  # The record again, with this evaluation's time.
         logger.scalars(step, {k: v for k, v in summary.items() if isinstance(v, float)},
                        prefix='eval/')
         tqdm.tqdm.write(f"step {step}, {seconds:.1f} s of training: test PSNR "

@@ -227,7 +227,7 @@ def speed_key(run):
           k.matmul_dtype)
 
 
-def load_run_config(run, scale, folders, run_dir, extra=()):
+def run_config(run, scale, folders, run_dir, extra=()):
   return configs.load_config(config_files(run),
                              run_bindings(run, scale, folders[run.kind], run_dir) + list(extra))
 
@@ -247,7 +247,7 @@ def pilot_seconds_per_step(run, scale, folders, out, cache):
   run_dir = os.path.join(out, 'pilot')
   shutil.rmtree(run_dir, ignore_errors=True)
   steps = scale.pilot_steps
-  config = load_run_config(run, scale, folders, run_dir, [
+  config = run_config(run, scale, folders, run_dir, [
       f'Config.max_steps = {steps}', f'Config.print_every = {PILOT_INTERVAL}',
       'Config.compute_lpips = False',
       'Config.max_train_seconds = 1e9'])  # A budget makes every step sync, as in the real run.
@@ -323,7 +323,7 @@ def train_run(run, scale, folders, out, pilots):
   rate = pilot_seconds_per_step(run, scale, folders, out, pilots)
   max_steps = max(2, int(STEP_MARGIN * scale.budget_seconds / rate))
   evals = tuple(round(f * scale.budget_seconds, 3) for f in scale.eval_fractions)
-  config = load_run_config(run, scale, folders, run_dir, [
+  config = run_config(run, scale, folders, run_dir, [
       f'Config.max_steps = {max_steps}', f'Config.max_train_seconds = {scale.budget_seconds}',
       f'Config.eval_at_train_seconds = {evals}'])
   train_script.train(config)

@@ -94,7 +94,7 @@ def test_the_reports_defaults_are_the_drivers_base_run():
 def test_every_run_config_parses():
   folders = {kind: f'/data/{kind}' for kind in study.SCENE_KINDS}
   for run in study.default_grid():
-    config = study.load_run_config(run, study.Scale(), folders, '/tmp/x')
+    config = study.run_config(run, study.Scale(), folders, '/tmp/x')
     assert config.batch_size == run.knobs.batch_size
     assert (config.freq_reg and config.freq_reg_mode == run.knobs.mask_mode) == (
         run.knobs.method == 'freenerf')

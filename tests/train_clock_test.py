@@ -5,6 +5,7 @@ import os
 import numpy as np
 import pytest
 
+from internal import logging_utils
 from internal import train_clock
 from tests import tiny_runs
 
@@ -80,6 +81,14 @@ def test_training_writes_a_record_per_checkpoint_and_a_resume_keeps_counting(tmp
   tiny_runs.train_tiny(['blender_8_freenerf'], common + ['Config.max_steps = 3'])
   first = train_clock.read_records(f'{tmp_path}/run')
   assert sorted(first) == [3] and first[3]['compile_seconds'] > 0
+  # Logged rates come from the training clock: step 1 (compiling) has none, later intervals are
+  # the clock's differences.
+  log_dir = f'{tmp_path}/run/train'
+  seconds = logging_utils.read_scalars(log_dir, 'train/train_seconds')
+  per_step = logging_utils.read_scalars(log_dir, 'train/seconds_per_step')
+  assert sorted(per_step) == [2, 3] and 0 <= seconds[1] < seconds[2] < seconds[3]
+  assert per_step[3] == pytest.approx(seconds[3] - seconds[2], rel=1e-5)
+  assert seconds[3] == pytest.approx(first[3]['train_seconds'], rel=1e-5)
   tiny_runs.train_tiny(['blender_8_freenerf'], common + ['Config.max_steps = 6'])
   records = train_clock.read_records(f'{tmp_path}/run')
   assert sorted(records) == [3, 6]
