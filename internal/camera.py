@@ -54,17 +54,24 @@ def pixel_directions(h, w, focal):
   return np.stack([xx, yy, -np.ones_like(xx)], axis=-1)
 
 
+def _gaps(x, axis):
+  """Distances [h, w] between neighbours of x [h, w, 3] along `axis`; the last row (column) reuses
+  the second-to-last gap, between rows n-3 and n-2, as the release's `dx[:, -2:-1]` does (a
+  two-row image, which has one gap, reuses that one)."""
+  gaps = np.linalg.norm(np.diff(x, axis=axis), axis=-1)
+  reused = -2 if gaps.shape[axis] > 1 else -1
+  return np.concatenate([gaps, np.take(gaps, [reused], axis=axis)], axis=axis)
+
+
 def pixel_radii(directions):
   """mip-NeRF pixel-footprint radii [h, w, 1] from world directions [h, w, 3].
 
-  The gap dx between each pixel's direction and the next row's; the last row reuses the gap of the
-  row before it (a one-row image uses the gap between columns). radius = dx * 2 / sqrt(12).
+  The gap dx between each pixel's direction and the next row's; the last row reuses the
+  second-to-last gap, as the release does (`_gaps`; a one-row image uses the gaps between columns).
+  radius = dx * 2 / sqrt(12).
   """
   axis = 0 if directions.shape[0] > 1 else 1
-  gaps = np.linalg.norm(np.diff(directions, axis=axis), axis=-1)
-  last = np.take(gaps, [-1], axis=axis)
-  gaps = np.concatenate([gaps, last], axis=axis)
-  return gaps[..., None] * RADIUS_SCALE
+  return _gaps(directions, axis)[..., None] * RADIUS_SCALE
 
 
 def _split_pose(c2w):
@@ -259,15 +266,10 @@ def convert_to_ndc(origins, directions, focal, w, h, near=1.0):
   return ndc_origins, ndc_directions
 
 
-def _gaps(x, axis):
-  """Distances [h, w] between neighbours of x [h, w, 3] along `axis`, the last gap repeated."""
-  gaps = np.linalg.norm(np.diff(x, axis=axis), axis=-1)
-  return np.concatenate([gaps, np.take(gaps, [-1], axis=axis)], axis=axis)
-
-
 def ndc_radii(ndc_origins):
   """Radii [h, w, 1] from NDC origins [h, w, 3]: the mean of the row and column neighbour gaps
-  times 2 / sqrt(12) (the release's LLFF radii); a one-row or one-column image uses the other."""
+  (`_gaps`, the last row and column reusing the second-to-last gap) times 2 / sqrt(12), exactly the
+  release's LLFF radii; a one-row or one-column image uses the other direction only."""
   h, w = ndc_origins.shape[:2]
   gaps = [_gaps(ndc_origins, axis) for axis, size in ((0, h), (1, w)) if size > 1]
   if not gaps:

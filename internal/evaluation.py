@@ -111,6 +111,11 @@ def score(out, views, i, lpips_fn=None, ssim_window='uniform', pseudo_depths=Non
   if views.depths is not None:
     valid = views.depths[i] > 0
     metrics.update(image_metrics.depth_errors(out['distance'], views.depths[i], valid))
+    metrics['depth_median_rel'] = image_metrics.depth_median_relative_error(
+        out['distance'], views.depths[i], valid)
+    if masks is not None:
+      metrics['object_depth_median_rel'] = image_metrics.depth_median_relative_error(
+          out['distance'], views.depths[i], valid & masks[i])
   if views.depths is not None:
     metrics.update(floater_metrics(out, views.depths[i], views.near, views.far))
   if pseudo_depths is not None:

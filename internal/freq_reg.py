@@ -70,13 +70,26 @@ def _per_band(visibility_fn, step, end_step, band_ids):
 
 
 def _release_jax_mask(step, end_step, size):
-  """The released code's 3-dim block stepping over a `size`-dim vector; [size]."""
-  num_blocks = size / 3
-  progress = jnp.asarray(step, jnp.float32) / max(end_step, 1)
-  pointer = jnp.minimum(num_blocks * progress + 1, num_blocks)
-  whole = jnp.floor(pointer)
-  block = jnp.arange(size, dtype=jnp.float32) // 3
-  return jnp.where(block < whole, 1.0, jnp.where(block == whole, pointer - whole, 0.0))
+  """The released code's 3-dim block stepping over a `size`-dim vector; [size].
+
+  The front pointer p = (size / 3) * t / T + 1 (capped at size / 3) is kept as the exact fraction
+  (size t + 3T) / 3T of integers: in float32 its fractional part, the partly visible block, is
+  wrong late in long schedules (T = 65918, t = 57928: 2.86e-5 instead of 3.034e-5). Only the last
+  division is rounded, so every entry is the float32 nearest the exact value.
+  """
+  end_step = max(int(end_step), 1)
+  if size * end_step + 3 * end_step >= 2**31:
+    raise ValueError(f'frequency mask: {size} dims x T = {end_step} steps overflow int32 '
+                     'arithmetic; use fewer regularization steps.')
+  t = jnp.minimum(jnp.asarray(step, jnp.int32), end_step)  # past T the mask is all ones anyway
+  numerator = size * t + 3 * end_step
+  denominator = 3 * end_step
+  capped = numerator >= size * end_step  # p >= size / 3
+  whole = jnp.where(capped, size // 3, numerator // denominator)
+  remainder = jnp.where(capped, (size % 3) * end_step, numerator % denominator)
+  fraction = remainder.astype(jnp.float32) / jnp.float32(denominator)
+  block = jnp.arange(size, dtype=jnp.int32) // 3
+  return jnp.where(block < whole, 1.0, jnp.where(block == whole, fraction, 0.0))
 
 
 def _clip_while_active(mask, step, end_step):

@@ -43,6 +43,18 @@ def depth_errors(depth, target_depth, valid=None):
   return {'depth_mae': float(np.mean(np.abs(err))), 'depth_rmse': float(np.sqrt(np.mean(err**2)))}
 
 
+def depth_median_relative_error(depth, target_depth, valid):
+  """Median over valid pixels of |depth - target| / target ([H, W] each; NaN when none is valid).
+
+  Scale-free, so it reads the same on every scene: 0.37 means the typical pixel is 37 % off.
+  """
+  depth, target_depth = np.asarray(depth, np.float64), np.asarray(target_depth, np.float64)
+  valid = np.asarray(valid, bool) & np.isfinite(target_depth) & (target_depth > 0)
+  if not valid.any():
+    return float('nan')
+  return float(np.median(np.abs(depth[valid] - target_depth[valid]) / target_depth[valid]))
+
+
 def average_error(mse_value, ssim_value, lpips_value):
   """The "Average" error: geometric mean of (MSE, sqrt(1 - SSIM), LPIPS); lower is better.
 

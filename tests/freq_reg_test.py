@@ -294,3 +294,31 @@ def test_by_band_release_stepping_is_the_paper_rule_over_half_bands(num_bands):
   band = np.maximum(ids, 0)
   np.testing.assert_array_equal(first_open(paper)[3:],
                                 np.ceil((band[3:] + 1) * end / num_bands - 1e-9).astype(int))
+
+
+def _release_front_exact(steps, end_step, size):
+  """(whole blocks, remainder, denominator) of the release's pointer p = size t / 3T + 1 (capped
+  at size / 3) in exact int64 arithmetic: p = whole + remainder / denominator."""
+  steps = np.asarray(steps, np.int64)
+  numerator, denominator = size * steps + 3 * end_step, 3 * end_step
+  capped = numerator >= size * end_step
+  whole = np.where(capped, size // 3, numerator // denominator)
+  remainder = np.where(capped, (size % 3) * end_step, numerator % denominator)
+  return whole, remainder, denominator
+
+
+@pytest.mark.parametrize('size,end_step', [(99, 65918), (27, 65918), (99, 39550), (99, 104651)])
+def test_release_jax_every_step_of_long_schedules_within_a_float32_ulp(size, end_step):
+  """Every step 0 .. T of the paper configs' long schedules against exact integers: each entry is
+  within one float32 ulp of the exact value (XLA's float32 division is not always correctly
+  rounded; with a float32 pointer the front entry was 6 % off at T = 65918, t = 57928)."""
+  steps = np.arange(end_step + 1)
+  got = masks(steps, end_step, np.arange(size) // 3, 'release_jax')  # ids unused by release_jax
+  whole, remainder, denominator = _release_front_exact(steps, end_step, size)
+  block = np.arange(size) // 3
+  exact = np.where(block[None] < whole[:, None], 1.0,
+                   np.where(block[None] == whole[:, None], (remainder / denominator)[:, None], 0.0))
+  exact = np.clip(exact, freq_reg.CLIP_LOW, 1.0)  # the upper clip 1 - 1e-8 is 1.0 in float32
+  np.testing.assert_array_less(np.abs(got - exact), np.float64(2.0**-23) * exact + 1e-45)
+  if size == 99 and end_step == 65918:  # the case the float32 pointer got wrong
+    np.testing.assert_allclose(got[57928, 90:93], 3.0340726e-5, rtol=1e-6)
