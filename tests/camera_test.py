@@ -86,11 +86,19 @@ def test_radii_match_closed_form_for_constant_gap(seed):
   np.testing.assert_allclose(rays.radii, 2.0 / np.sqrt(12.0) / focal, rtol=1e-5)
 
 
-def test_radii_use_row_gaps_and_reuse_the_last_one():
+def test_radii_use_row_gaps_and_the_last_row_reuses_the_second_to_last_gap():
+  """Row gaps 1, 2, 3: the release's dx[:, -2:-1] gives the last row the gap 2, not 3."""
   rows = np.array([0.0, 1.0, 3.0, 6.0])[:, None, None]
   directions = np.concatenate([np.zeros((4, 2, 2)), np.broadcast_to(rows, (4, 2, 1))], -1)
   radii = camera.pixel_radii(directions)[..., 0] / camera.RADIUS_SCALE
-  np.testing.assert_allclose(radii, np.array([[1, 1], [2, 2], [3, 3], [3, 3]]))
+  np.testing.assert_allclose(radii, np.array([[1, 1], [2, 2], [3, 3], [2, 2]]))
+
+
+def test_radii_of_two_rows_reuse_their_only_gap():
+  directions = np.zeros((2, 3, 3))
+  directions[1, :, 2] = 0.5
+  radii = camera.pixel_radii(directions)[..., 0] / camera.RADIUS_SCALE
+  np.testing.assert_allclose(radii, 0.5)
 
 
 def test_radii_of_a_single_row_use_column_gaps():

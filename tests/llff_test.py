@@ -84,8 +84,9 @@ def test_ndc_radii_average_row_and_column_gaps():
   rows, cols = np.array([0.0, 1.0, 3.0]), np.array([0.0, 2.0, 2.5, 6.5])
   grid = np.stack(list(np.meshgrid(rows, cols, indexing='ij')) + [np.zeros((3, 4))], -1)
   radii = camera.ndc_radii(grid)[..., 0] / camera.RADIUS_SCALE
-  row_gaps = np.array([1.0, 2.0, 2.0])[:, None]
-  col_gaps = np.array([2.0, 0.5, 4.0, 4.0])[None, :]
+  # The last row and column reuse the second-to-last gap (the release's dx[:, -2:-1]).
+  row_gaps = np.array([1.0, 2.0, 1.0])[:, None]
+  col_gaps = np.array([2.0, 0.5, 4.0, 0.5])[None, :]
   np.testing.assert_allclose(radii, (row_gaps + col_gaps) / 2)
 
 
