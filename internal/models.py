@@ -230,7 +230,7 @@ class MipNerfModel(EncodingBandsMixin, nn.Module):
       else:
         t_vals = ray_sampling.resample_t_vals(sample_key, t_vals, outputs[-1]['weights'],
                                               randomized, self.resample_padding,
-                                              self.stop_level_grad)
+                                              self.stop_level_grad, self.single_jitter)
       means, covs = ray_sampling.cast_rays(t_vals, rays.origins, rays.directions, rays.radii,
                                            self.ray_shape)
       raw_rgb, raw_density = self.net(self._encode_points(means, covs, point_mask), view_enc)

@@ -127,37 +127,48 @@ def stratified_t_vals(rng, near, far, num_samples, randomized, lindisp=False,
   return lower + (upper - lower) * t_rand
 
 
-def sample_pdf(rng, bins, weights, num_samples, randomized, eps=1e-5):
+# float32's machine epsilon, 2^-23: the release's sampler uses it both as the weight floor and as
+# the gap that keeps u below 1.
+_EPS32 = float(np.finfo(np.float32).eps)
+
+
+def sample_pdf(rng, bins, weights, num_samples, randomized, single_jitter=False,
+               weight_floor=_EPS32, u_gap=_EPS32):
   """Draws sorted samples from the piecewise-constant density given by `weights` over `bins`.
 
-  Inverse-CDF sampling: with randomized, one uniform per stratum of [0, 1); else evenly spaced.
+  Inverse-CDF sampling as the release does it: with randomized, one uniform per stratum of
+  [0, 1) (`single_jitter`: the same offset for every stratum of a ray); else evenly spaced
+  u in [0, 1 - u_gap].
 
   Args:
     rng: PRNG key (unused unless randomized).
     bins: [..., B + 1] sorted bin edges.
-    weights: [..., B] non-negative weights (all-zero rows sample uniformly).
+    weights: [..., B] non-negative weights.
     num_samples: number of samples to draw.
     randomized: stratified random u instead of evenly spaced u.
+    single_jitter: one random offset per ray instead of one per sample.
+    weight_floor: a row whose weights sum to less gets max(0, floor - sum) added to EVERY bin (so
+      an all-zero row samples uniformly); no effect on rows above it.
+    u_gap: u stays <= 1 - u_gap, and each stratum's offset < 1 / num_samples - u_gap.
 
   Returns:
     [..., num_samples] sorted samples within [bins[0], bins[-1]].
   """
   num_bins = weights.shape[-1]
-  weight_sum = jnp.sum(weights, axis=-1, keepdims=True)
-  # Rows with (near) zero total weight get a uniform density instead of a division by zero.
-  padding = jnp.maximum(0.0, eps - weight_sum)
-  weights = weights + padding / num_bins
-  pdf = weights / (weight_sum + padding)
+  weights = weights + jnp.maximum(0.0, weight_floor - jnp.sum(weights, axis=-1, keepdims=True))
+  pdf = weights / jnp.sum(weights, axis=-1, keepdims=True)
   cdf = jnp.minimum(1.0, jnp.cumsum(pdf[..., :-1], axis=-1))
-  zeros = jnp.zeros_like(cdf[..., :1])
+  zeros = jnp.zeros_like(pdf[..., :1])  # from pdf: with one bin, cdf above is empty
   cdf = jnp.concatenate([zeros, cdf, jnp.ones_like(zeros)], axis=-1)  # [..., B + 1]
   if randomized:
     step = 1.0 / num_samples
-    u = jnp.arange(num_samples) * step
-    u = u + jax.random.uniform(rng, cdf.shape[:-1] + (num_samples,), maxval=step - eps)
-    u = jnp.minimum(u, 1.0 - eps)
+    jitter_shape = cdf.shape[:-1] + ((1,) if single_jitter else (num_samples,))
+    u = jnp.arange(num_samples) * step + jax.random.uniform(rng, jitter_shape,
+                                                            maxval=step - u_gap)
+    u = jnp.minimum(u, 1.0 - u_gap)
   else:
-    u = jnp.broadcast_to(jnp.linspace(0.0, 1.0 - eps, num_samples), cdf.shape[:-1] + (num_samples,))
+    u = jnp.broadcast_to(jnp.linspace(0.0, 1.0 - u_gap, num_samples),
+                         cdf.shape[:-1] + (num_samples,))
   # Index of the last cdf edge <= u: the bin that u falls into.
   below = jnp.sum(cdf[..., None, :] <= u[..., :, None], axis=-1) - 1
   below = jnp.clip(below, 0, num_bins - 1)
@@ -183,7 +194,8 @@ def blur_weights(weights, padding):
   return 0.5 * (maxed[..., :-1] + maxed[..., 1:]) + padding
 
 
-def resample_t_vals(rng, t_vals, weights, randomized, padding=0.01, stop_grad=True):
+def resample_t_vals(rng, t_vals, weights, randomized, padding=0.01, stop_grad=True,
+                    single_jitter=False):
   """New interval edges for the next level, drawn from the blurred weights of this level.
 
   Args:
@@ -193,10 +205,11 @@ def resample_t_vals(rng, t_vals, weights, randomized, padding=0.01, stop_grad=Tr
     randomized: stratified random draws.
     padding: added to the blurred histogram (mip-NeRF: 0.01).
     stop_grad: no gradient flows from the next level into this one through the edges.
+    single_jitter: one random offset per ray for the inverse-CDF draws (`sample_pdf`).
 
   Returns:
     [..., S + 1] new sorted edges.
   """
   blurred = blur_weights(weights, padding)
-  new_t_vals = sample_pdf(rng, t_vals, blurred, t_vals.shape[-1], randomized)
+  new_t_vals = sample_pdf(rng, t_vals, blurred, t_vals.shape[-1], randomized, single_jitter)
   return jax.lax.stop_gradient(new_t_vals) if stop_grad else new_t_vals

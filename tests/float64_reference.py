@@ -192,10 +192,19 @@ def lift(directions, t_mean, t_var, r_var):
 # Sampling.
 
 
-def inverse_cdf(bins, weights, u, eps=1e-5):
+EPS32 = 2.0**-23  # float32's machine epsilon: the release sampler's weight floor and u gap
+
+
+def _padded(w, eps):
+  """The release's floor: a row summing to less than eps gets eps - sum added to EVERY bin."""
+  total = w.sum()
+  return w + (eps - total) if total < eps else w
+
+
+def inverse_cdf(bins, weights, u, eps=EPS32):
   """Inverse-CDF samples of the piecewise-constant pdf (weights over bins) at u, float64.
 
-  Rows whose total weight is below eps are padded towards uniform: weights += (eps - sum) / B.
+  Rows whose total weight is below eps are padded as the release does (`_padded`).
   np.interp over (cdf, bins) is the inverse of the piecewise-linear CDF; with flat CDF pieces
   (empty bins) it returns the point at the start of the next non-empty bin.
   """
@@ -204,27 +213,21 @@ def inverse_cdf(bins, weights, u, eps=1e-5):
   u = np.asarray(u, np.float64)
   out = np.zeros(u.shape)
   for idx in np.ndindex(weights.shape[:-1]):
-    w = weights[idx]
-    total = w.sum()
-    if total < eps:
-      w = w + (eps - total) / len(w)
+    w = _padded(weights[idx], eps)
     cdf = np.concatenate([[0.0], np.cumsum(w) / w.sum()])
     cdf[-1] = 1.0
     out[idx] = np.interp(u[idx], cdf, bins[idx])
   return out
 
 
-def cdf_at(bins, weights, t, eps=1e-5):
+def cdf_at(bins, weights, t, eps=EPS32):
   """The CDF of the same pdf evaluated at points t (per row), float64."""
   bins = np.asarray(bins, np.float64)
   weights = np.asarray(weights, np.float64)
   t = np.asarray(t, np.float64)
   out = np.zeros(t.shape)
   for idx in np.ndindex(weights.shape[:-1]):
-    w = weights[idx]
-    total = w.sum()
-    if total < eps:
-      w = w + (eps - total) / len(w)
+    w = _padded(weights[idx], eps)
     cdf = np.concatenate([[0.0], np.cumsum(w) / w.sum()])
     out[idx] = np.interp(t[idx], bins[idx], cdf)
   return out

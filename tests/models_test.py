@@ -105,7 +105,7 @@ def _np_forward(params, rays, point_mask, view_mask, max_deg_point=16, skip_laye
     if level == 1:
       blurred = ref.blur(outs[-1]['weights'], 0.01)
       t_vals = ref.inverse_cdf(t_vals, blurred,
-                               np.broadcast_to(np.linspace(0, 1 - 1e-5, NUM_SAMPLES + 1),
+                               np.broadcast_to(np.linspace(0, 1 - ref.EPS32, NUM_SAMPLES + 1),
                                                t_vals.shape))
     moments = ref.frustum_naive(t_vals[:, :-1], t_vals[:, 1:], np.asarray(rays.radii, np.float64))
     means, covs = ref.lift(d, *moments)

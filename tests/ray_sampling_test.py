@@ -12,9 +12,9 @@ _cylinder = jax.jit(ray_sampling.cylinder_to_gaussian)
 _lift = jax.jit(ray_sampling.lift_gaussian)
 _cast = jax.jit(ray_sampling.cast_rays, static_argnums=(4,))
 _stratified = jax.jit(ray_sampling.stratified_t_vals, static_argnums=(3, 4, 5, 6))
-_sample_pdf = jax.jit(ray_sampling.sample_pdf, static_argnums=(3, 4))
+_sample_pdf = jax.jit(ray_sampling.sample_pdf, static_argnums=(3, 4, 5))
 _blur = jax.jit(ray_sampling.blur_weights)
-EPS = 1e-5  # sample_pdf's default
+EPS = ref.EPS32  # sample_pdf's default u gap (and weight floor), as the release
 
 
 def _uniform_points_in_cone(rng, t0, t1, radius, direction, n):
@@ -236,11 +236,15 @@ def test_sample_pdf_matches_brute_force_inverse_cdf_random_weights():
   u = np.broadcast_to(np.linspace(0.0, 1.0 - EPS, 64), (20, 64))
   expected = ref.inverse_cdf(bins, weights, u)
   assert np.all(np.diff(got, axis=-1) >= 0)
-  np.testing.assert_allclose(got, expected, rtol=0, atol=3e-5)
+  # The last u, 1 - 2^-23, lies within the float32 rounding of the CDF's sum: where the last bins
+  # are empty, the float32 CDF reaches 1 only at the end and that sample falls into them (so does
+  # the release's, with the same u); the float64 reference stops at the last non-empty bin.
+  np.testing.assert_allclose(got[:, :-1], expected[:, :-1], rtol=0, atol=3e-5)
+  assert np.all(got[:, -1] >= expected[:, -1] - 3e-5) and np.all(got[:, -1] <= bins[:, -1])
   # No sample falls inside an empty bin (they may sit on its edges).
   for r in range(20):
-    idx = np.clip(np.searchsorted(bins[r], got[r], side='right') - 1, 0, 31)
-    inside = (got[r] > bins[r][idx] + 1e-6) & (got[r] < bins[r][idx + 1] - 1e-6)
+    idx = np.clip(np.searchsorted(bins[r], got[r, :-1], side='right') - 1, 0, 31)
+    inside = (got[r, :-1] > bins[r][idx] + 1e-6) & (got[r, :-1] < bins[r][idx + 1] - 1e-6)
     assert not np.any(inside & (weights[r][idx] == 0)), r
 
 
@@ -252,9 +256,10 @@ def test_sample_pdf_all_zero_histograms_sample_uniformly():
   assert np.all(np.isfinite(got))
   u = np.broadcast_to(np.linspace(0.0, 1.0 - EPS, 33), (4, 33))
   np.testing.assert_allclose(got, ref.inverse_cdf(bins, weights, u), atol=2e-5)
-  # uniform over the bins (not over t): sample i lands in bin floor(u_i * B)
-  idx = np.clip(np.searchsorted(bins[0], got[0], side='right') - 1, 0, 15)
-  np.testing.assert_array_equal(idx, np.minimum(np.floor(u[0] * 16 + 1e-9), 15).astype(int))
+  # uniform over the bins (not over t): sample i lands in bin floor(u_i * B) (or on its edge:
+  # u = 4 (1 - 2^-23) / 32 is a float32 tie with the CDF edge 2 / 16)
+  idx = np.minimum(np.floor(u[0] * 16 + 1e-9), 15).astype(int)
+  assert np.all(got[0] >= bins[0][idx] - 1e-6) and np.all(got[0] <= bins[0][idx + 1] + 1e-6)
   # randomized too
   got_r = np.asarray(_sample_pdf(jax.random.key(1), bins, weights, 33, True))
   assert np.all(np.isfinite(got_r)) and np.all(np.diff(got_r, axis=-1) >= 0)
@@ -337,3 +342,45 @@ def test_resample_t_vals_sorted_within_range_and_stop_gradient():
   det = np.asarray(resample(key, t_vals, weights, False, 0.01, True), np.float64)
   u = np.broadcast_to(np.linspace(0.0, 1.0 - EPS, 17), (8, 17))
   np.testing.assert_allclose(det, ref.inverse_cdf(t_vals, ref.blur(weights, 0.01), u), atol=3e-5)
+
+
+def _identity_histogram(rows):
+  """One bin [0, 1] of weight 1 per row: sample_pdf then returns its u values unchanged."""
+  return np.tile(np.array([[0.0, 1.0]], np.float32), (rows, 1)), np.ones((rows, 1), np.float32)
+
+
+def test_sample_pdf_u_values_are_the_releases():
+  """The u grid ends at 1 - 2^-23 and each stratum's offset is uniform(key, maxval = 1/n - 2^-23),
+  exactly the release's mapping (a shared 1e-5 once moved both by up to 1e-5)."""
+  bins, weights = _identity_histogram(3)
+  n = 16
+  got = np.asarray(_sample_pdf(jax.random.key(0), bins, weights, n, False), np.float64)
+  np.testing.assert_allclose(got, np.broadcast_to(np.linspace(0.0, 1.0 - EPS, n), (3, n)),
+                             rtol=0, atol=1e-7)
+  assert got[0, -1] == np.float32(1.0 - EPS)
+  key = jax.random.key(5)
+  got = np.asarray(_sample_pdf(key, bins, weights, n, True), np.float64)
+  offsets = np.asarray(jax.random.uniform(key, (3, n), maxval=1.0 / n - EPS), np.float64)
+  expected = np.minimum(np.arange(n) / n + offsets, 1.0 - EPS)
+  np.testing.assert_allclose(got, expected, rtol=0, atol=1e-7)
+
+
+def test_sample_pdf_single_jitter_shifts_every_stratum_of_a_ray_alike():
+  bins, weights = _identity_histogram(50)
+  n = 8
+  got = np.asarray(_sample_pdf(jax.random.key(2), bins, weights, n, True, True), np.float64)
+  offsets = got - np.arange(n) / n
+  np.testing.assert_allclose(offsets, offsets[:, :1].repeat(n, axis=1), atol=1e-6)
+  assert np.all(offsets >= 0) and np.all(offsets < 1.0 / n)
+  assert np.std(offsets[:, 0]) > 0.01  # one draw per ray, not one for all rays
+
+
+def test_sample_pdf_weight_floor_pads_every_bin_as_the_release():
+  """A row summing to s < 2^-23 gets 2^-23 - s added to each bin (s = 1e-7: bin 0 keeps 68 % of
+  the mass; a floor of 1e-5 spread over the bins made the row uniform)."""
+  bins = np.linspace(0.0, 4.0, 5, dtype=np.float32)[None]
+  weights = np.array([[1e-7, 0.0, 0.0, 0.0]], np.float32)
+  u = np.linspace(0.0, 1.0 - EPS, 9)
+  got = np.asarray(_sample_pdf(jax.random.key(0), bins, weights, 9, False), np.float64)
+  np.testing.assert_allclose(got[0], ref.inverse_cdf(bins, weights, u[None])[0], atol=1e-5)
+  assert np.sum(got[0] < 1.0) == 6  # u = 0 .. 0.625 fall into bin 0 (CDF 0.68 at its end)

@@ -172,7 +172,7 @@ def test_weight_histograms_all_zero_and_single_spike():
   zero = np.zeros((4, 16), np.float32)
   spike = np.zeros((4, 16), np.float32)
   spike[np.arange(4), [0, 5, 11, 15]] = [1.0, 0.2, 3.0, 1e-3]
-  u = np.broadcast_to(np.linspace(0, 1 - 1e-5, 33), (4, 33))
+  u = np.broadcast_to(np.linspace(0, 1 - ref.EPS32, 33), (4, 33))
   span = (bins[:, -1:] - bins[:, :1]).astype(np.float64)
   for name, w in (('all-zero', zero), ('single-spike', spike)):
     got = np.asarray(_sample_pdf(jax.random.key(0), bins, w, 33, False), np.float64)
@@ -187,7 +187,7 @@ def test_weight_histograms_all_zero_and_single_spike():
     # the resampling used between levels (blur + padding) on the same histograms
     new = np.asarray(_resample(jax.random.key(2), bins, w, False), np.float64)
     finite(new)
-    u17 = np.broadcast_to(np.linspace(0, 1 - 1e-5, 17), (4, 17))
+    u17 = np.broadcast_to(np.linspace(0, 1 - ref.EPS32, 17), (4, 17))
     expected = ref.inverse_cdf(bins, ref.blur(w, 0.01), u17)
     # The inverse CDF amplifies float32 rounding of the CDF by 1 / pdf (in the padded 0.01 / total
     # bins next to a 3.0 spike, ~80 x), and in CDF space float32's resolution of t counts
