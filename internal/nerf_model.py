@@ -26,7 +26,6 @@ import jax
 import jax.numpy as jnp
 
 from internal import encoding
-from internal import math_utils
 from internal import ray_sampling
 from internal import rendering
 from internal.models import MLP
@@ -42,24 +41,17 @@ def _composite(rgb, density, z_vals, directions, far, white_background, last_del
     last_delta: interval of the last sample (None: up to `far`).
 
   Returns:
-    the dict of `rendering.volumetric_rendering` (rgb, acc, distance = expected depth sum(w z) /
+    the dict of `rendering.composite` (rgb, acc, distance = expected depth sum(w z) /
     acc clipped to [z_0, far] (near for zero weight), distance_median, weights) plus
     t_vals [..., S + 1] = (z, far): the intervals the weights belong to (last one cut at far).
   """
   last = z_vals[..., -1:] + last_delta if last_delta is not None else jnp.maximum(
       far, z_vals[..., -1:])
   edges = jnp.concatenate([z_vals, last], axis=-1)
-  weights, _ = rendering.compute_weights(density, edges, directions)
-  acc = jnp.sum(weights, axis=-1)
-  near = z_vals[..., 0]
-  distance = math_utils.safe_divide(jnp.sum(weights * z_vals, axis=-1), acc, fallback=near)
-  color = jnp.sum(weights[..., None] * rgb, axis=-2)
-  if white_background:
-    color = color + (1 - acc[..., None])
-  t_vals = jnp.concatenate([z_vals, jnp.maximum(far, z_vals[..., -1:])], axis=-1)
-  return {'rgb': color, 'acc': acc, 'distance': jnp.clip(distance, near, far[..., 0]),
-          'distance_median': rendering.median_depth(weights, z_vals, fallback=near),
-          'weights': weights, 't_vals': t_vals}
+  weights = rendering.compute_alpha_weights(density, edges, directions)[0]
+  out = rendering.composite(weights, rgb, z_vals, z_vals[..., 0], far[..., 0], white_background)
+  out['t_vals'] = jnp.concatenate([z_vals, jnp.maximum(far, z_vals[..., -1:])], axis=-1)
+  return out
 
 
 @gin.configurable

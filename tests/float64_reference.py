@@ -4,6 +4,7 @@ Everything here is written from the mathematics (and from REFERENCE.md's descrip
 released behaviour), in numpy float64 or with `fractions.Fraction`, and never calls `internal/`.
 The tests compare the float32 JAX code against these.
 """
+import bisect
 from fractions import Fraction
 
 import numpy as np
@@ -265,6 +266,33 @@ def composite_weights(density, t_vals, directions):
   return weights
 
 
+def _interp_jax_rule(y, cdf, x):
+  """Linear interpolation of x over the sorted knots cdf at y, with jnp.interp's rule (the one
+  the release relies on): the segment [k - 1, k] with k the first knot above y (clipped to
+  [1, n - 1]); on a flat segment the value at its start; y below the first knot gives x[0]."""
+  if y < cdf[0]:
+    return x[0]
+  if y > cdf[-1]:
+    return x[-1]
+  k = min(max(bisect.bisect_right(list(cdf), y), 1), len(cdf) - 1)
+  span = cdf[k] - cdf[k - 1]
+  if span == 0:
+    return x[k - 1]
+  return x[k - 1] + (y - cdf[k - 1]) / span * (x[k] - x[k - 1])
+
+
+def weighted_percentile(values, weights, p):
+  """The release's weighted percentile per ray, float64: the CDF of the weights (cumulative sums,
+  not normalized, starting at the first weight) inverted at p / 100 of the total
+  (`_interp_jax_rule`); a zero-weight ray's flat CDF gives values[-2]."""
+  values, weights = np.asarray(values, np.float64), np.asarray(weights, np.float64)
+  out = np.zeros(values.shape[:-1])
+  for idx in np.ndindex(out.shape):
+    cdf = np.cumsum(weights[idx])
+    out[idx] = _interp_jax_rule(p / 100 * cdf[-1], cdf, values[idx])
+  return out
+
+
 def render(rgb, density, t_vals, directions, white_background):
   """Colour, opacity, expected depth (zero-weight ray: near) and median depth, float64."""
   w = composite_weights(density, t_vals, directions)
@@ -277,14 +305,7 @@ def render(rgb, density, t_vals, directions, white_background):
   near, far = t_vals[..., 0], t_vals[..., -1]
   depth = np.where(acc > 0, np.sum(w * mids, -1) / np.where(acc > 0, acc, 1), near)
   depth = np.clip(depth, near, far)
-  median = np.zeros(acc.shape)
-  for idx in np.ndindex(acc.shape):
-    if acc[idx] <= 0:
-      median[idx] = near[idx]
-      continue
-    cdf = np.cumsum(w[idx]) / acc[idx]
-    k = min(int(np.argmax(cdf >= 0.5)) if np.any(cdf >= 0.5) else len(cdf) - 1, len(cdf) - 1)
-    median[idx] = mids[idx][k]
+  median = weighted_percentile(mids, w, 50)
   return {'rgb': color, 'acc': acc, 'distance': depth, 'distance_median': median, 'weights': w}
 
 

@@ -249,7 +249,8 @@ def test_normals_match_finite_differences_of_density(tiny):
       grad[..., c] = (density_of(means + step) - density_of(means - step)) / (2 * h)
     per_sample = -grad / np.linalg.norm(grad, axis=-1, keepdims=True)
     weights = np.asarray(outs[level]['weights'], np.float64)
-    composite = np.sum(weights[..., None] * per_sample, axis=-2)
+    # Rendered on white: 1 - opacity is added to the normals too, as the release does.
+    composite = np.sum(weights[..., None] * per_sample, axis=-2) + (1 - weights.sum(-1))[:, None]
     got = np.asarray(outs[level]['normals'], np.float64)
     assert got.shape == (NUM_RAYS, 3)
     np.testing.assert_allclose(got, composite, atol=2e-5)  # measured 1e-6

@@ -7,9 +7,10 @@ import pytest
 from internal import rendering
 from tests import float64_reference as ref
 
-_weights = jax.jit(rendering.compute_weights)
+_alpha_weights = jax.jit(rendering.compute_alpha_weights)
+_weights = lambda *args: _alpha_weights(*args)[:2]
 _render = jax.jit(rendering.volumetric_rendering, static_argnums=(4,))
-_median = jax.jit(rendering.median_depth)
+_percentiles = jax.jit(rendering.weighted_percentiles, static_argnums=(2,))
 
 
 def _problem(seed, rays=6, samples=12, zero_ray=False):
@@ -24,14 +25,19 @@ def _problem(seed, rays=6, samples=12, zero_ray=False):
   return f(rgb), f(density), f(t_vals), f(directions)
 
 
-def test_compute_weights_matches_loop():
+def test_compute_alpha_weights_matches_loop():
   _, density, t_vals, directions = _problem(0)
-  weights, alpha = (np.asarray(v, np.float64) for v in _weights(density, t_vals, directions))
+  weights, alpha, trans, delta = (np.asarray(v, np.float64)
+                                  for v in _alpha_weights(density, t_vals, directions))
   expected = ref.composite_weights(density, t_vals, directions)
   np.testing.assert_allclose(weights, expected, rtol=1e-5, atol=1e-7)
-  delta = np.diff(t_vals.astype(np.float64), axis=-1) * np.linalg.norm(
+  expected_delta = np.diff(t_vals.astype(np.float64), axis=-1) * np.linalg.norm(
       directions.astype(np.float64), axis=-1, keepdims=True)
-  np.testing.assert_allclose(alpha, 1 - np.exp(-density * delta), rtol=1e-5, atol=1e-7)
+  np.testing.assert_allclose(delta, expected_delta, rtol=1e-6)
+  np.testing.assert_allclose(alpha, 1 - np.exp(-density * expected_delta), rtol=1e-5, atol=1e-7)
+  optical_depth = np.cumsum(density * expected_delta, axis=-1) - density * expected_delta
+  np.testing.assert_allclose(trans, np.exp(-optical_depth), rtol=1e-5, atol=1e-7)
+  np.testing.assert_allclose(weights, trans * alpha, rtol=1e-6, atol=1e-8)
   assert np.all(weights >= 0) and np.all(weights.sum(-1) <= 1 + 1e-6)
 
 
@@ -62,7 +68,7 @@ def test_volumetric_rendering_composites(white_background):
     np.testing.assert_allclose(np.asarray(out[key]), expected[key], rtol=tol, atol=1e-6,
                                err_msg=key)
   np.testing.assert_allclose(np.asarray(out['distance_median']), expected['distance_median'],
-                             rtol=1e-6)
+                             rtol=2e-6)
   assert 'normals' not in out
 
 
@@ -85,7 +91,8 @@ def test_zero_weight_ray_gets_distance_near():
   out = _render(rgb, density, t_vals, directions, False)
   assert float(out['acc'][0]) == 0.0
   assert float(out['distance'][0]) == float(t_vals[0, 0])
-  assert float(out['distance_median'][0]) == float(t_vals[0, 0])
+  mids = 0.5 * (t_vals[0, 1:] + t_vals[0, :-1])
+  assert float(out['distance_median'][0]) == float(mids[-2])  # the release's flat-CDF value
   assert np.all(np.isfinite(np.asarray(out['distance'])))
 
 
@@ -101,21 +108,43 @@ def test_opaque_first_sample_depth_and_colour():
   np.testing.assert_allclose(np.asarray(out['acc']), 1.0, atol=1e-6)
 
 
-def test_median_depth_first_crossing_of_one_half():
-  t_mids = np.float32([[1, 2, 3, 4], [1, 2, 3, 4], [1, 2, 3, 4], [1, 2, 3, 4]])
-  weights = np.float32([[0.1, 0.2, 0.3, 0.4],  # cdf .1 .3 .6 1 -> 3
-                        [0.25, 0.25, 0.0, 0.5],  # cdf .25 .5 -> 2 (reaches 1/2)
-                        [0.0, 0.0, 0.0, 0.0],  # fallback
-                        [0.0, 0.0, 0.0, 0.2]])  # normalized: all at 4
-  got = np.asarray(_median(weights, t_mids, jnp.float32([9, 9, 9, 9])))
-  np.testing.assert_array_equal(got, [3, 2, 9, 4])
+def test_weighted_percentiles_interpolate_the_weight_cdf_as_the_release():
+  t_mids = np.float32([[1, 2, 3, 4]] * 4)
+  weights = np.float32([[0.1, 0.2, 0.3, 0.4],  # cdf .1 .3 .6 1: 0.5 -> 2 + (0.2 / 0.3)
+                        [0.25, 0.25, 0.0, 0.5],  # cdf .25 .5 .5 1: 0.5 -> 3 (plateau end)
+                        [0.0, 0.0, 0.0, 0.0],  # flat cdf: the second-to-last midpoint
+                        [0.0, 0.0, 0.0, 0.2]])  # cdf 0 0 0 .2: 0.1 -> halfway from 3 to 4
+  got = np.asarray(_percentiles(t_mids, weights, (50,)))[:, 0]
+  np.testing.assert_allclose(got, [2 + 0.2 / 0.3, 3, 3, 3.5], rtol=1e-6)
+  # A step median (the first midpoint whose normalized CDF reaches 1/2) gives 3, 2, -, 4.
   rng = np.random.default_rng(6)
   w = rng.uniform(0, 1, (50, 10)).astype(np.float32)
+  w[rng.uniform(size=w.shape) < 0.3] = 0.0
+  w[0] = 0.0
   mids = np.sort(rng.uniform(0, 5, (50, 10)), axis=-1).astype(np.float32)
-  got = np.asarray(_median(w, mids, jnp.zeros(50)))
-  cdf = np.cumsum(w.astype(np.float64), -1) / w.astype(np.float64).sum(-1, keepdims=True)
-  expected = mids[np.arange(50), np.argmax(cdf >= 0.5, axis=-1)]
-  np.testing.assert_array_equal(got, expected)
+  ps = (5, 25, 50, 75, 95)
+  got = np.asarray(_percentiles(mids, w, ps), np.float64)
+  for i, p in enumerate(ps):
+    np.testing.assert_allclose(got[:, i], ref.weighted_percentile(mids, w, p), rtol=2e-6, atol=2e-6)
+  assert np.all(np.diff(got, axis=-1) >= -1e-6)
+  assert got[0, 2] == mids[0, -2]
+
+
+def test_composite_percentiles_and_normals_on_white_as_the_release():
+  rgb, density, t_vals, directions = _problem(10, zero_ray=True)
+  weights = rendering.compute_alpha_weights(density, t_vals, directions)[0]
+  mids = 0.5 * (t_vals[:, 1:] + t_vals[:, :-1])
+  normals = np.random.default_rng(11).normal(size=rgb.shape).astype(np.float32)
+  out = rendering.composite(weights, rgb, mids, t_vals[:, 0], t_vals[:, -1], True, normals,
+                            percentiles=(5, 95))
+  w = ref.composite_weights(density, t_vals, directions)
+  for p in (5, 95):
+    np.testing.assert_allclose(out[f'distance_percentile_{p}'], ref.weighted_percentile(mids, w, p),
+                               rtol=2e-6)
+  # The release adds 1 - acc to the normals too when compositing on white.
+  expected = np.sum(w[..., None] * normals, -2) + (1 - w.sum(-1))[:, None]
+  np.testing.assert_allclose(np.asarray(out['normals']), expected, rtol=1e-5, atol=1e-6)
+  np.testing.assert_allclose(np.asarray(out['normals'])[0], 1.0)  # the empty ray
 
 
 def test_normals_are_the_weighted_sum():
