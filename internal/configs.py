@@ -61,9 +61,13 @@ class Config:
   adam_eps: float = 1e-8
   grad_max_val: float = 0.1  # Clip every gradient entry to [-v, v] first (0 disables).
   grad_max_norm: float = 0.1  # Then clip the global gradient norm (0 disables).
-  skip_nonfinite_updates: bool = True  # Drop (and count) updates whose raw gradient has NaN/inf;
-  #   False reproduces the release, where one NaN poisons the parameters.
-  coarse_loss_mult: float = 0.1  # Weight of the coarse level's colour loss.
+  skip_nonfinite_updates: bool = True  # Drop (and count) updates whose clipped gradient or new
+  #   parameters / Adam state are not finite; False reproduces the release, where one NaN in the
+  #   gradient poisons the parameters (+-inf entries are clipped to +-grad_max_val either way).
+  coarse_loss_mult: float = 0.1  # Weight of the coarse level's colour (and depth TV) loss.
+  color_loss_reduction: str = 'sum_channels'  # 'sum_channels' (the JAX release: summed over the
+  #   3 channels, 3x the per-channel MSE; the paper configs' weights and clips are tuned to it) or
+  #   'mean' (per-channel MSE, the PyTorch NeRF code). Logged PSNRs are per channel either way.
   # FreeNeRF frequency regularization.
   freq_reg: bool = True  # False: all-ones masks (plain mip-NeRF).
   freq_reg_mode: str = 'paper'  # 'paper', 'release_jax', 'release_torch', 'fixed' or
@@ -82,14 +86,20 @@ class Config:
   depth_tv_mult: float = 0.0  # Weight of the depth smoothness loss at step 0 (0 disables it).
   depth_tv_mult_final: Optional[float] = None  # Weight from depth_tv_anneal_steps on (log-linear
   #   from depth_tv_mult); None keeps depth_tv_mult throughout.
-  depth_tv_anneal_steps: int = 0  # Length of that anneal in steps (RegNeRF DTU: 512).
+  depth_tv_anneal_steps: int = 0  # Length of that (linear) anneal in steps (RegNeRF: 512).
+  depth_tv_type: str = 'l2'  # 'l2' (squared neighbour differences) or 'l1' (absolute).
+  depth_tv_acc_weight: Optional[float] = 1.0  # Each pixel's TV term is multiplied by its
+  #   stop-gradient opacity times this (the release's depth_tvnorm_mask_weight: 1 for DTU, left
+  #   at 0, which zeroes the loss, in its LLFF configs); None: no weighting.
   patch_size: int = 8  # Side of the square pixel patches rendered from random poses.
   patch_batch_size: int = 64  # Patches per train step (each patch_size^2 rays).
   random_pose_pool_size: int = 10000  # Random poses drawn once on the host (seeded by seed).
   anneal_near_far_steps: int = 0  # Sample-space annealing length N in steps (0 disables; RegNeRF
-  #   256): train rays use the fraction eta = min(max(step / N, f), 1) of [near, far] about its
-  #   middle (RegNeRF's rule: eta stays f until step f N, then widens linearly to 1 at step N).
+  #   DTU 256, LLFF 512): train rays use the fraction f + (1 - f) min(step / N, 1) of [near, far]
+  #   (the release's rule), shrunk towards anneal_near_far_mid.
   anneal_near_far_fraction: float = 0.5  # f: the fraction of [near, far] kept at the start.
+  anneal_near_far_mid: float = 0.5  # The point near + mid (far - near) the range shrinks towards
+  #   (RegNeRF: 0.5 for DTU, 1.0, the far end, for LLFF).
   # Evaluation (eval.py, and train.py's timed evaluations).
   eval_at_train_seconds: Optional[Tuple[float, ...]] = None  # train.py checkpoints and scores the
   #   test views when training time passes each of these seconds (clock paused while scoring).

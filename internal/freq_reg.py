@@ -43,7 +43,9 @@ def regularization_end(total_steps, end_steps=None, end_ratio=None):
     return int(end_steps)
   if not 0 <= end_ratio <= 1:
     raise ValueError(f'freq_reg_end_ratio must be in [0, 1], got {end_ratio}.')
-  return int(round(total_steps * end_ratio))
+  # int(), as the release's configs state (int(0.9 * max_steps); two of its six hand-written
+  # values are one step above that). The 1e-9 keeps float products like 100 * 0.29 at 29.
+  return int(total_steps * end_ratio + 1e-9)
 
 
 def band_visibility(step, end_step, num_bands):

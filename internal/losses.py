@@ -3,17 +3,33 @@ import jax
 import jax.numpy as jnp
 
 
-def color_mse(rgb, target, lossmult):
-  """Mean squared error per colour channel, weighted per ray.
+COLOR_REDUCTIONS = ('sum_channels', 'mean')
+
+
+def color_loss(rgb, target, lossmult, reduction='sum_channels'):
+  """The data term: squared colour error weighted per ray.
 
   Args:
     rgb: [N, 3] rendered colours; target: [N, 3]; lossmult: [N, 1] ray weights.
+    reduction: 'sum_channels' (the released JAX code: sum over rays and channels of
+      lossmult (rgb - target)^2 over sum(lossmult), 3x the per-channel MSE; every other loss
+      weight and the gradient clips of the paper configs are tuned against this scale) or 'mean'
+      (the per-channel MSE, as the PyTorch NeRF code for Blender).
 
   Returns:
-    scalar: sum(lossmult * (rgb - target)^2) / (3 * sum(lossmult)).
+    scalar.
   """
-  weights = jnp.broadcast_to(lossmult, rgb.shape)
-  return jnp.sum(weights * (rgb - target)**2) / jnp.maximum(jnp.sum(weights), 1e-10)
+  if reduction not in COLOR_REDUCTIONS:
+    raise ValueError(f'color loss reduction {reduction!r}; use one of {COLOR_REDUCTIONS}.')
+  total = jnp.sum(lossmult * jnp.sum((rgb - target)**2, axis=-1, keepdims=True))
+  ray_weight = jnp.maximum(jnp.sum(jnp.broadcast_to(lossmult, rgb.shape[:-1] + (1,))), 1e-10)
+  loss = total / ray_weight
+  return loss if reduction == 'sum_channels' else loss / rgb.shape[-1]
+
+
+def per_channel_mse(loss, reduction, num_channels=3):
+  """The per-channel MSE that a `color_loss` value with `reduction` stands for (for PSNR)."""
+  return loss / num_channels if reduction == 'sum_channels' else loss
 
 
 def mse_to_psnr(mse):
@@ -58,27 +74,31 @@ def occlusion_loss(density, sample_rgb, reg_range, wb_prior=False, wb_range=15):
   return jnp.mean(density * mask)
 
 
-def depth_tv_loss(depth, acc):
-  """RegNeRF's depth smoothness on rendered patches, weighted by stop-gradient opacity.
+TV_KINDS = ('l2', 'l1')
 
-  For every pair (p, q) of horizontally or vertically neighbouring pixels of a patch the term is
-  sg(acc_p * acc_q) * (d_p - d_q)^2: the product of the two pixels' accumulated opacities, without
-  gradient, so that pairs where either ray sees (almost) nothing, whose expected depth is
-  meaningless, count little, and the loss cannot be lowered by changing the opacity. The loss is
-  the mean over the P (P - 1) horizontal pairs plus the mean over the P (P - 1) vertical pairs
-  (so a depth ramp d = a i + b j at unit opacity costs a^2 + b^2), averaged over patches.
+
+def depth_tv_map(depth, weighting=None, kind='l2'):
+  """RegNeRF's depth smoothness per pixel of rendered patches (the release's compute_tv_norm).
+
+  For the top-left (P - 1) x (P - 1) pixels of each patch, the difference to the right and to
+  the lower neighbour: (d00 - d01)^2 + (d00 - d10)^2 ('l2') or their absolute values ('l1'),
+  times `weighting` when given (RegNeRF: the stop-gradient opacity of pixel 00). The loss is the
+  mean of this map.
 
   Args:
-    depth: [N, P, P] rendered (expected) depth of N patches of P x P pixels.
-    acc: [N, P, P] accumulated opacity of the same rays.
+    depth: [N, P, P] rendered depth of N patches.
+    weighting: optional [N, P - 1, P - 1].
+    kind: 'l2' or 'l1'.
 
   Returns:
-    scalar, unweighted.
+    [N, P - 1, P - 1].
   """
-  weight = jax.lax.stop_gradient(acc)
-  horizontal = weight[:, :, :-1] * weight[:, :, 1:] * (depth[:, :, :-1] - depth[:, :, 1:])**2
-  vertical = weight[:, :-1, :] * weight[:, 1:, :] * (depth[:, :-1, :] - depth[:, 1:, :])**2
-  return jnp.mean(horizontal) + jnp.mean(vertical)
+  if kind not in TV_KINDS:
+    raise ValueError(f'depth TV kind {kind!r}; use one of {TV_KINDS}.')
+  d00, d01, d10 = depth[:, :-1, :-1], depth[:, :-1, 1:], depth[:, 1:, :-1]
+  norm = jnp.square if kind == 'l2' else jnp.abs
+  tv = norm(d00 - d01) + norm(d00 - d10)
+  return tv if weighting is None else tv * weighting
 
 
 def distortion_loss(t_vals, weights):

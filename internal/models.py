@@ -64,26 +64,30 @@ def _bf16_operands_product():
 bf16_operands_dot = _bf16_operands_product()
 
 
+KERNEL_INITS = {'glorot_uniform': jax.nn.initializers.glorot_uniform(),
+                'he_uniform': jax.nn.initializers.he_uniform()}
+
+
 class _Bf16Dense(nn.Module):
   """nn.Dense's parameters (same names, shapes, init, float32) with `bf16_operands_dot`."""
   features: int
+  kernel_init: Callable = jax.nn.initializers.glorot_uniform()
 
   @nn.compact
   def __call__(self, x):
-    kernel = self.param('kernel', jax.nn.initializers.he_uniform(),
-                        (x.shape[-1], self.features), jnp.float32)
+    kernel = self.param('kernel', self.kernel_init, (x.shape[-1], self.features), jnp.float32)
     bias = self.param('bias', nn.initializers.zeros_init(), (self.features,), jnp.float32)
     return bf16_operands_dot(x, kernel) + bias
 
 
-def _dense(features, matmul_dtype):
-  """A he-uniform Dense layer whose matmul operands are `matmul_dtype` (float32 accumulation).
+def _dense(features, matmul_dtype, kernel_init):
+  """A Dense layer (zero biases) whose matmul operands are `matmul_dtype` (float32 accumulation).
 
   'float32' is flax's nn.Dense, unchanged; 'bfloat16' is `_Bf16Dense` (same parameters).
   """
   if matmul_dtype == 'float32':
-    return nn.Dense(features, kernel_init=jax.nn.initializers.he_uniform())
-  return _Bf16Dense(features)
+    return nn.Dense(features, kernel_init=kernel_init)
+  return _Bf16Dense(features, kernel_init)
 
 
 @gin.configurable
@@ -97,17 +101,22 @@ class MLP(nn.Module):
   num_rgb_channels: int = 3
   activation: Callable = jax.nn.relu
   matmul_dtype: str = 'float32'  # 'float32' or 'bfloat16' operands (float32 accumulation).
+  kernel_init: str = 'glorot_uniform'  # Dense kernels: 'glorot_uniform' (the release) or
+  #   'he_uniform' (twice the variance at equal fan-in and fan-out); biases start at zero.
 
   def setup(self):
     if self.matmul_dtype not in MATMUL_DTYPES:
       raise ValueError(f'MLP.matmul_dtype must be one of {list(MATMUL_DTYPES)}, '
                        f'got {self.matmul_dtype!r}.')
-    self.trunk_layers = [_dense(self.net_width, self.matmul_dtype) for _ in range(self.net_depth)]
-    self.density_layer = _dense(1, self.matmul_dtype)
-    self.bottleneck_layer = _dense(self.net_width, self.matmul_dtype)
-    self.view_layers = [_dense(self.net_width_condition, self.matmul_dtype)
-                        for _ in range(self.net_depth_condition)]
-    self.rgb_layer = _dense(self.num_rgb_channels, self.matmul_dtype)
+    if self.kernel_init not in KERNEL_INITS:
+      raise ValueError(f'MLP.kernel_init must be one of {list(KERNEL_INITS)}, '
+                       f'got {self.kernel_init!r}.')
+    dense = lambda features: _dense(features, self.matmul_dtype, KERNEL_INITS[self.kernel_init])
+    self.trunk_layers = [dense(self.net_width) for _ in range(self.net_depth)]
+    self.density_layer = dense(1)
+    self.bottleneck_layer = dense(self.net_width)
+    self.view_layers = [dense(self.net_width_condition) for _ in range(self.net_depth_condition)]
+    self.rgb_layer = dense(self.num_rgb_channels)
 
   def trunk(self, x):
     """[..., D_point] encoded points -> features [..., W], raw density [...]."""
@@ -173,6 +182,9 @@ class MipNerfModel(EncodingBandsMixin, nn.Module):
   density_activation: Callable = jax.nn.softplus
   density_bias: float = -1.0  # Added to raw density before the activation.
   density_noise: float = 1.0  # Std of Gaussian noise on raw density while training.
+  density_noise_scope: str = 'level'  # 'level': one draw per level and step, shared by every
+  #   sample of every ray (what the release computes: its noise is drawn inside a vmap over
+  #   samples with one key); 'sample': an independent draw per sample (what mip-NeRF means).
   rgb_padding: float = 0.001  # Sigmoid colour is stretched to [-pad, 1 + pad].
   remat: bool = False  # Recompute the MLP's activations in the backward pass (less memory).
   mlp: Optional[MLP] = None  # None builds a gin-configured MLP().
@@ -185,6 +197,15 @@ class MipNerfModel(EncodingBandsMixin, nn.Module):
     fields = {f.name: getattr(template, f.name) for f in dataclasses.fields(MLP)
               if f.init and f.name not in ('parent', 'name')}
     self.net = (nn.remat(MLP) if self.remat else MLP)(**fields)
+
+  def _noise(self, key, shape):
+    """Standard normal density noise of `shape`, per `density_noise_scope`."""
+    if self.density_noise_scope == 'sample':
+      return jax.random.normal(key, shape)
+    if self.density_noise_scope == 'level':
+      return jnp.broadcast_to(jax.random.normal(key, ()), shape)
+    raise ValueError(f"MipNerfModel.density_noise_scope must be 'level' or 'sample', got "
+                     f'{self.density_noise_scope!r}.')
 
   def _encode_points(self, means, covs, point_mask):
     enc = encoding.integrated_pos_enc(means, covs, self.min_deg_point, self.max_deg_point,
@@ -235,8 +256,7 @@ class MipNerfModel(EncodingBandsMixin, nn.Module):
                                            self.ray_shape)
       raw_rgb, raw_density = self.net(self._encode_points(means, covs, point_mask), view_enc)
       if randomized and self.density_noise > 0:
-        raw_density = raw_density + self.density_noise * jax.random.normal(
-            noise_key, raw_density.shape)
+        raw_density = raw_density + self.density_noise * self._noise(noise_key, raw_density.shape)
       density = self.density_activation(raw_density + self.density_bias)
       rgb = jax.nn.sigmoid(raw_rgb) * (1 + 2 * self.rgb_padding) - self.rgb_padding
       normals = self._normals(means, covs, point_mask) if compute_normals else None

@@ -28,12 +28,16 @@ class TrainState:
     step: int32 scalar, updates applied so far (the next update is step + 1; steps count from 1).
     params: model parameters.
     opt_state: Adam's moments and count.
-    skipped_updates: int32 scalar, updates dropped because the gradient was not finite.
+    skipped_updates: int32 scalar, updates dropped because the gradient or the updated state was
+      not finite.
+    consecutive_skips: int32 scalar, updates dropped in a row (0 after an applied update); the
+      training loop stops a run that only skips.
   """
   step: jnp.ndarray
   params: Any
   opt_state: Any
   skipped_updates: jnp.ndarray
+  consecutive_skips: jnp.ndarray
 
 
 def make_optimizer(config):
@@ -88,16 +92,45 @@ def create_train_state(model, config, example_rays):
   params = init_params(model, config, jax.random.key(config.seed), example_rays)
   return TrainState(step=jnp.zeros((), jnp.int32), params=params,
                     opt_state=make_optimizer(config).init(params),
-                    skipped_updates=jnp.zeros((), jnp.int32))
+                    skipped_updates=jnp.zeros((), jnp.int32),
+                    consecutive_skips=jnp.zeros((), jnp.int32))
+
+
+def tree_all_finite(tree):
+  """True (a bool scalar) when every leaf of `tree` is finite."""
+  leaves = jax.tree_util.tree_leaves(tree)
+  return jnp.all(jnp.stack([jnp.all(jnp.isfinite(leaf)) for leaf in leaves]))
 
 
 def _tree_norm(tree):
-  return optax.tree.norm(tree)
+  return jnp.sqrt(sum(jnp.sum(leaf**2) for leaf in jax.tree_util.tree_leaves(tree)))
 
 
-def _tree_all_finite(tree):
-  leaves = jax.tree_util.tree_leaves(tree)
-  return jnp.all(jnp.stack([jnp.all(jnp.isfinite(leaf)) for leaf in leaves]))
+def clip_gradients(grads, max_val, max_norm):
+  """The release's clipping: every entry to [-max_val, max_val], THEN the whole tree scaled by
+  min(1, max_norm / (eps + |g|)) with float32's eps (0 disables either).
+
+  A NaN entry survives the value clip and makes the norm multiplier NaN, so it spreads to every
+  parameter, as in the release (the train step's guard decides what to do with that); +-inf
+  entries are caught by the value clip.
+
+  Args:
+    grads: a pytree of gradients.
+    max_val, max_norm: python floats.
+
+  Returns:
+    (clipped grads, stats) with the release's statistics: 'grad_norm' (after the value clip),
+    'grad_abs_max' (after the value clip) and 'grad_norm_clipped'.
+  """
+  if max_val > 0:
+    grads = jax.tree_util.tree_map(lambda g: jnp.clip(g, -max_val, max_val), grads)
+  norm = _tree_norm(grads)
+  abs_max = jnp.max(jnp.stack([jnp.max(jnp.abs(g)) for g in jax.tree_util.tree_leaves(grads)]))
+  if max_norm > 0:
+    scale = jnp.minimum(1.0, max_norm / (jnp.finfo(jnp.float32).eps + norm))
+    grads = jax.tree_util.tree_map(lambda g: scale * g, grads)
+  return grads, {'grad_norm': norm, 'grad_abs_max': abs_max,
+                 'grad_norm_clipped': _tree_norm(grads)}
 
 
 def learning_rate(config, step):
@@ -114,30 +147,34 @@ def learning_rate(config, step):
 
 
 def near_far_fraction(config, step):
-  """RegNeRF's sample-space annealing: the kept fraction eta = min(max(step / N, f), 1) of every
-  ray's [near, far] (about its middle); 1 when Config.anneal_near_far_steps is 0."""
+  """RegNeRF's sample-space annealing (the release's rule): the kept fraction
+  f + (1 - f) min(step / N, 1) of every ray's [near, far], f = Config.anneal_near_far_fraction,
+  N = Config.anneal_near_far_steps; 1 when N is 0."""
   if config.anneal_near_far_steps <= 0:
     return jnp.ones((), jnp.float32)
-  progress = jnp.asarray(step, jnp.float32) / config.anneal_near_far_steps
-  return jnp.clip(jnp.maximum(progress, config.anneal_near_far_fraction), 0.0, 1.0)
+  progress = jnp.minimum(jnp.asarray(step, jnp.float32) / config.anneal_near_far_steps, 1.0)
+  start = config.anneal_near_far_fraction
+  return start + (1.0 - start) * progress
 
 
-def anneal_rays(rays, fraction):
-  """Rays with near/far shrunk to `fraction` of [near, far] about its middle (exact at 1)."""
-  mid = 0.5 * (rays.near + rays.far)
-  half = 0.5 * (rays.far - rays.near) * fraction
+def anneal_rays(rays, fraction, mid=0.5):
+  """Rays with [near, far] shrunk by `fraction` towards the point near + mid (far - near)
+  (RegNeRF: mid 0.5 for DTU, 1.0, the far end, for LLFF); unchanged at fraction 1."""
+  centre = rays.near + mid * (rays.far - rays.near)
   full = fraction >= 1.0
-  return rays.replace(near=jnp.where(full, rays.near, mid - half),
-                      far=jnp.where(full, rays.far, mid + half))
+  return rays.replace(near=jnp.where(full, rays.near, centre + fraction * (rays.near - centre)),
+                      far=jnp.where(full, rays.far, centre + fraction * (rays.far - centre)))
 
 
 def depth_tv_weight(config, step):
-  """Weight of the depth smoothness loss at `step`: log-linear from depth_tv_mult to
-  depth_tv_mult_final over depth_tv_anneal_steps, or the constant depth_tv_mult."""
+  """Weight of the depth smoothness loss at `step`: linear from depth_tv_mult to
+  depth_tv_mult_final over depth_tv_anneal_steps (the release's compute_tvnorm_weight), or the
+  constant depth_tv_mult."""
   if config.depth_tv_mult_final is None:
     return jnp.asarray(config.depth_tv_mult, jnp.float32)
-  return schedules.log_linear_anneal(step, config.depth_tv_mult, config.depth_tv_mult_final,
-                                     config.depth_tv_anneal_steps)
+  progress = jnp.clip(jnp.asarray(step, jnp.float32) / max(config.depth_tv_anneal_steps, 1),
+                      0.0, 1.0)
+  return config.depth_tv_mult * (1.0 - progress) + progress * config.depth_tv_mult_final
 
 
 def level_weights(num_levels, config):
@@ -147,8 +184,10 @@ def level_weights(num_levels, config):
 
 def _compute_losses(outputs, batch, config):
   """Weighted total loss and its parts, from the per-level outputs of the model."""
-  mses = [losses.color_mse(out['rgb'], batch.rgb, batch.rays.lossmult) for out in outputs]
-  color = sum(w * mse for w, mse in zip(level_weights(len(mses), config), mses))
+  reduction = config.color_loss_reduction
+  per_level = [losses.color_loss(out['rgb'], batch.rgb, batch.rays.lossmult, reduction)
+               for out in outputs]
+  color = sum(w * loss for w, loss in zip(level_weights(len(per_level), config), per_level))
   last = outputs[-1]
   occ = losses.occlusion_loss(last['density'], last['sample_rgb'], config.occ_reg_range,
                               config.occ_wb_prior, config.occ_wb_range)
@@ -162,31 +201,78 @@ def _compute_losses(outputs, batch, config):
     stats.update(loss_distortion=distortion,
                  loss_distortion_weighted=config.distortion_mult * distortion)
   stats['loss'] = total
-  for level, mse in enumerate(mses):
+  for level, loss in enumerate(per_level):
+    mse = losses.per_channel_mse(loss, reduction)  # PSNR per channel whatever the loss scale
     stats[f'mse_level{level}'] = mse
     stats[f'psnr_level{level}'] = losses.mse_to_psnr(mse)
   return total, stats
 
 
-def _depth_tv(patch_outputs, num_patches, config):
-  """The depth smoothness loss of every level's patch renders, with the levels' weights."""
+def _depth_tv(patch_outputs, num_patches, tv_mult, config):
+  """RegNeRF's depth smoothness of the patch renders: the mean of `losses.depth_tv_map` per level,
+  weighted as the release does: tv_mult (the annealed weight) for the last level, only
+  coarse_loss_mult for the others. Returns (weighted total, last level's unweighted loss)."""
   p = config.patch_size
-  per_level = [losses.depth_tv_loss(out['distance'].reshape(num_patches, p, p),
-                                    out['acc'].reshape(num_patches, p, p))
-               for out in patch_outputs]
-  return sum(w * tv for w, tv in zip(level_weights(len(per_level), config), per_level))
+  per_level = []
+  for out in patch_outputs:
+    depth = out['distance'].reshape(num_patches, p, p)
+    weighting = None
+    if config.depth_tv_acc_weight is not None:
+      acc = jax.lax.stop_gradient(out['acc'].reshape(num_patches, p, p))
+      weighting = acc[:, :-1, :-1] * config.depth_tv_acc_weight
+    per_level.append(jnp.mean(losses.depth_tv_map(depth, weighting, config.depth_tv_type)))
+  total = tv_mult * per_level[-1] + config.coarse_loss_mult * sum(per_level[:-1])
+  return total, per_level[-1]
 
 
-def _clip_gradients(grads, config):
-  """Clip by value, then by global norm (the release's order); returns clipped grads and norms."""
-  clipped = grads
-  if config.grad_max_val > 0:
-    clipped, _ = optax.clip(config.grad_max_val).update(clipped, optax.EmptyState())
-  value_clipped = clipped
-  if config.grad_max_norm > 0:
-    clipped, _ = optax.clip_by_global_norm(config.grad_max_norm).update(clipped,
-                                                                         optax.EmptyState())
-  return clipped, value_clipped
+def accumulate_gradients(grad_fn, batch, micro):
+  """Mean gradients and stats of `grad_fn(index, part)` over `micro` equal slices of `batch`.
+
+  The slices are computed one after another (jax.lax.scan), so peak memory is that of one slice.
+  With equal ray weights (lossmult) the mean of the slices' mean losses is the batch's mean loss,
+  so the update is the full batch's. Slice j takes rays j, j + micro, ...: every slice spans
+  every device's share of a sharded batch.
+
+  Args:
+    grad_fn: (index, batch slice) -> (grads, stats).
+    batch: a pytree with rays along axis 0.
+    micro: number of slices (1: one call on the whole batch).
+
+  Returns:
+    (grads, stats), each the mean over the slices.
+  """
+  if micro == 1:
+    return grad_fn(0, batch)
+  num_rays = jax.tree_util.tree_leaves(batch)[0].shape[0]
+  if num_rays % micro:
+    raise ValueError(f'Config.grad_accum_steps = {micro} does not divide the batch of '
+                     f'{num_rays} rays per host; pick a divisor.')
+  slices = jax.tree_util.tree_map(
+      lambda x: x.reshape((x.shape[0] // micro, micro) + x.shape[1:]).swapaxes(0, 1), batch)
+
+  def body(total, inputs):
+    index, part = inputs
+    return jax.tree_util.tree_map(lambda a, b: a + b / micro, total, grad_fn(index, part)), None
+  first = jax.tree_util.tree_map(lambda x: x[0], slices)
+  zeros = jax.tree_util.tree_map(lambda x: jnp.zeros(x.shape, x.dtype),
+                                 jax.eval_shape(grad_fn, 0, first))
+  return jax.lax.scan(body, zeros, (jnp.arange(micro), slices))[0]
+
+
+def guarded_update(state, step, grads, optimizer, lr, skip_nonfinite):
+  """Applies one Adam step, or keeps the old state when `skip_nonfinite` and the gradient or the
+  updated parameters / optimizer state are not finite (a learning rate that overflows writes inf
+  parameters from a finite gradient). Returns (new TrainState, finite flag)."""
+  direction, opt_state = optimizer.update(grads, state.opt_state, state.params)
+  params = optax.apply_updates(state.params, jax.tree_util.tree_map(lambda d: -lr * d, direction))
+  finite = tree_all_finite(grads) & tree_all_finite(params) & tree_all_finite(opt_state)
+  skip = jnp.logical_and(skip_nonfinite, jnp.logical_not(finite))
+  keep_old = lambda new, old: jax.tree_util.tree_map(lambda n, o: jnp.where(skip, o, n), new, old)
+  skipped = skip.astype(jnp.int32)
+  return TrainState(step=step, params=keep_old(params, state.params),
+                    opt_state=keep_old(opt_state, state.opt_state),
+                    skipped_updates=state.skipped_updates + skipped,
+                    consecutive_skips=(state.consecutive_skips + 1) * skipped), finite
 
 
 def make_train_step(model, config, patch_camera=None) -> Callable:
@@ -208,6 +294,7 @@ def make_train_step(model, config, patch_camera=None) -> Callable:
   if use_patches and patch_camera is None:
     raise ValueError('Config.depth_tv_mult > 0 needs random patches: pass make_train_step a '
                      'patch_camera (random_poses.PatchCamera.from_views(train_views)).')
+  anneal = lambda rays, fraction: anneal_rays(rays, fraction, config.anneal_near_far_mid)
 
   def apply(params, key, rays, point_mask, view_mask):
     return model.apply({'params': params}, key, rays, randomized=True,
@@ -217,7 +304,7 @@ def make_train_step(model, config, patch_camera=None) -> Callable:
   def micro_grads(state, step, key, batch, pose_pool, masks, fraction):
     """Gradients and stats of the loss on `batch` (one micro-batch) at `step`."""
     point_mask, view_mask = masks
-    batch = batch.replace(rays=anneal_rays(batch.rays, fraction))
+    batch = batch.replace(rays=anneal(batch.rays, fraction))
     rays = batch.rays
     if use_patches:
       if pose_pool is None:
@@ -228,7 +315,7 @@ def make_train_step(model, config, patch_camera=None) -> Callable:
       patches = jax.tree_util.tree_map(lambda x: x.reshape((-1, x.shape[-1])), patches)
       # The patch rays are rendered in the same forward pass, after the batch's rays.
       rays = jax.tree_util.tree_map(lambda a, b: jnp.concatenate([a, b]), rays,
-                                    anneal_rays(patches, fraction))
+                                    anneal(patches, fraction))
       tv_mult = depth_tv_weight(config, step)
     num_rays = batch.rgb.shape[0]
 
@@ -238,9 +325,10 @@ def make_train_step(model, config, patch_camera=None) -> Callable:
         return _compute_losses(outputs, batch, config)
       split = lambda part: [jax.tree_util.tree_map(part, out) for out in outputs]
       total, stats = _compute_losses(split(lambda x: x[:num_rays]), batch, config)
-      tv = _depth_tv(split(lambda x: x[num_rays:]), config.patch_batch_size, config)
-      total = total + tv_mult * tv
-      stats.update(loss=total, loss_depth_tv=tv, loss_depth_tv_weighted=tv_mult * tv,
+      tv_total, tv = _depth_tv(split(lambda x: x[num_rays:]), config.patch_batch_size, tv_mult,
+                               config)
+      total = total + tv_total
+      stats.update(loss=total, loss_depth_tv=tv, loss_depth_tv_weighted=tv_total,
                    depth_tv_mult=tv_mult)
       return total, stats
 
@@ -252,49 +340,23 @@ def make_train_step(model, config, patch_camera=None) -> Callable:
     key = jax.random.fold_in(base_key, step)
     masks = frequency_masks(config, model, step)
     fraction = near_far_fraction(config, step)
-    micro = config.grad_accum_steps
-    if micro == 1:
-      grads, stats = micro_grads(state, step, jax.random.fold_in(key, 0), batch, pose_pool, masks,
-                                 fraction)
-    else:
-      # Gradient accumulation: the batch's rays in `micro` equal slices, one after another, so
-      # peak memory is that of one slice. With equal ray weights (lossmult) the mean of the slices'
-      # mean losses is the batch's mean loss, so the update is the full batch's.
-      if batch.rgb.shape[0] % micro:
-        raise ValueError(f'Config.grad_accum_steps = {micro} does not divide the batch of '
-                         f'{batch.rgb.shape[0]} rays per host; pick a divisor.')
-      # Slice j takes rays j, j + micro, ...: every slice spans every device's share.
-      slices = jax.tree_util.tree_map(
-          lambda x: x.reshape((x.shape[0] // micro, micro) + x.shape[1:]).swapaxes(0, 1), batch)
-
-      def body(total, inputs):
-        index, part = inputs
-        g, st = micro_grads(state, step, jax.random.fold_in(key, index), part, pose_pool, masks,
-                            fraction)
-        return jax.tree_util.tree_map(lambda a, b: a + b / micro, total, (g, st)), None
-      zeros = jax.eval_shape(micro_grads, state, step, key,
-                             jax.tree_util.tree_map(lambda x: x[0], slices), pose_pool, masks,
-                             fraction)
-      zeros = jax.tree_util.tree_map(lambda x: jnp.zeros(x.shape, x.dtype), zeros)
-      (grads, stats), _ = jax.lax.scan(body, zeros, (jnp.arange(micro), slices))
+    grad_fn = lambda index, part: micro_grads(state, step, jax.random.fold_in(key, index), part,
+                                              pose_pool, masks, fraction)
+    grads, stats = accumulate_gradients(grad_fn, batch, config.grad_accum_steps)
+    if config.grad_accum_steps > 1:  # PSNR of the mean MSE, not the mean of the slices' PSNRs
       for name in [k for k in stats if k.startswith('mse_level')]:
         stats['psnr_level' + name[len('mse_level'):]] = losses.mse_to_psnr(stats[name])
-    point_mask = masks[0]
-    finite = _tree_all_finite(grads)
-    clipped, value_clipped = _clip_gradients(grads, config)
-    direction, opt_state = optimizer.update(clipped, state.opt_state, state.params)
+    raw_norm = _tree_norm(grads)
+    clipped, clip_stats = clip_gradients(grads, config.grad_max_val, config.grad_max_norm)
     lr = learning_rate(config, step)
-    params = optax.apply_updates(state.params, jax.tree_util.tree_map(lambda d: -lr * d, direction))
-    skip = jnp.logical_and(config.skip_nonfinite_updates, jnp.logical_not(finite))
-    keep_old = lambda new, old: jax.tree_util.tree_map(lambda n, o: jnp.where(skip, o, n), new, old)
-    new_state = TrainState(step=step, params=keep_old(params, state.params),
-                           opt_state=keep_old(opt_state, state.opt_state),
-                           skipped_updates=state.skipped_updates + skip.astype(jnp.int32))
-    stats.update(grad_norm=_tree_norm(grads), grad_norm_value_clipped=_tree_norm(value_clipped),
-                 grad_norm_clipped=_tree_norm(clipped), grad_finite=finite.astype(jnp.float32),
-                 learning_rate=lr, point_mask_mean=jnp.mean(point_mask),
+    new_state, finite = guarded_update(state, step, clipped, optimizer, lr,
+                                       config.skip_nonfinite_updates)
+    stats.update(clip_stats)
+    stats.update(grad_norm_raw=raw_norm, grad_finite=finite.astype(jnp.float32),
+                 learning_rate=lr, point_mask_mean=jnp.mean(masks[0]),
                  freq_reg_front=frequency_front(config, step), near_far_fraction=fraction,
-                 skipped_updates=new_state.skipped_updates)
+                 skipped_updates=new_state.skipped_updates,
+                 consecutive_skips=new_state.consecutive_skips)
     return new_state, stats
 
   return train_step

@@ -176,7 +176,13 @@ def test_regularization_end_from_steps_and_ratio():
   assert freq_reg.regularization_end(44000, end_ratio=0.9) == 39600
   assert freq_reg.regularization_end(88000, end_ratio=0.7) == 61600
   assert freq_reg.regularization_end(132000, end_ratio=0.5) == 66000
-  assert freq_reg.regularization_end(101, end_ratio=0.5) in (50, 51)
+  assert freq_reg.regularization_end(101, end_ratio=0.5) == 50  # int(), as the release
+  assert freq_reg.regularization_end(100, end_ratio=0.29) == 29
+  # the release's T_reg of the DTU / LLFF 3-view and 9-view configs
+  assert freq_reg.regularization_end(43945, end_ratio=0.9) == 39550
+  assert freq_reg.regularization_end(69768, end_ratio=0.9) == 62791
+  assert freq_reg.regularization_end(131836, end_ratio=0.5) == 65918
+  assert freq_reg.regularization_end(209303, end_ratio=0.5) == 104651
   assert freq_reg.regularization_end(100, end_ratio=0.0) == 0
   assert freq_reg.regularization_end(100, end_ratio=1.0) == 100
   assert isinstance(freq_reg.regularization_end(100, end_ratio=0.33), int)

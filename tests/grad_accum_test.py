@@ -32,7 +32,7 @@ def test_accumulated_gradient_is_the_mean_of_the_slices_gradients():
   def slice_loss(params, part, index):
     outs = model.apply({'params': params}, jax.random.fold_in(key, index), part.rays, True,
                        config.white_background, pm, vm)
-    mses = [losses.color_mse(o['rgb'], part.rgb, part.rays.lossmult) for o in outs]
+    mses = [losses.color_loss(o['rgb'], part.rgb, part.rays.lossmult) for o in outs]
     occ = losses.occlusion_loss(outs[-1]['density'], outs[-1]['sample_rgb'],
                                 config.occ_reg_range)
     return config.coarse_loss_mult * mses[0] + mses[1] + config.occ_reg_mult * occ
@@ -41,7 +41,7 @@ def test_accumulated_gradient_is_the_mean_of_the_slices_gradients():
     part = jax.tree_util.tree_map(lambda x, i=index: x[i::micro], batch)
     grads.append(jax.grad(slice_loss)(state.params, part, index))
   mean = jax.tree_util.tree_map(lambda *g: sum(g) / micro, *grads)
-  np.testing.assert_allclose(stats['grad_norm'], float(train_utils._tree_norm(mean)), rtol=1e-5)
+  np.testing.assert_allclose(stats['grad_norm_raw'], float(train_utils._tree_norm(mean)), rtol=1e-5)
 
 
 def test_accumulation_lowers_peak_memory():

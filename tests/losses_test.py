@@ -11,28 +11,36 @@ _occ_loss = jax.jit(losses.occlusion_loss, static_argnums=(2, 3, 4))
 _occ_mask = jax.jit(losses.occlusion_mask, static_argnums=(1, 2, 3))
 
 
-def test_color_mse_with_lossmult():
+def test_color_loss_with_lossmult_sums_the_channels_as_the_release():
   rng = np.random.default_rng(0)
   rgb = rng.uniform(size=(50, 3)).astype(np.float32)
   target = rng.uniform(size=(50, 3)).astype(np.float32)
   lossmult = rng.uniform(0, 2, (50, 1)).astype(np.float32)
   lossmult[:10] = 0.0
-  got = float(losses.color_mse(rgb, target, lossmult))
+  got = float(losses.color_loss(rgb, target, lossmult))
   r, t, m = (a.astype(np.float64) for a in (rgb, target, lossmult))
-  expected = np.sum(m * (r - t)**2) / (3 * np.sum(m))
+  expected = np.sum(m * (r - t)**2) / np.sum(m)  # the release: 3 x the per-channel MSE
   assert got == pytest.approx(expected, rel=1e-5)
-  # unit weights: the plain per-channel mean
+  mean = float(losses.color_loss(rgb, target, lossmult, 'mean'))
+  assert mean == pytest.approx(expected / 3, rel=1e-5)
+  assert float(losses.per_channel_mse(got, 'sum_channels')) == pytest.approx(mean, rel=1e-6)
+  assert float(losses.per_channel_mse(mean, 'mean')) == mean
+  # unit weights: 'mean' is the plain per-channel mean
   ones = np.ones((50, 1), np.float32)
-  assert float(losses.color_mse(rgb, target, ones)) == pytest.approx(np.mean((r - t)**2), rel=1e-5)
+  assert float(losses.color_loss(rgb, target, ones, 'mean')) == pytest.approx(np.mean((r - t)**2),
+                                                                              rel=1e-5)
   # rays with zero weight do not matter at all
   target2 = target.copy()
   target2[:10] = 123.0
-  assert float(losses.color_mse(rgb, target2, lossmult)) == pytest.approx(got, rel=1e-6)
+  assert float(losses.color_loss(rgb, target2, lossmult)) == pytest.approx(got, rel=1e-6)
+  with pytest.raises(ValueError, match='sum_channels'):
+    losses.color_loss(rgb, target, ones, 'median')
 
 
-def test_color_mse_all_zero_lossmult_is_finite():
+def test_color_loss_all_zero_lossmult_is_finite():
   z = np.zeros((4, 3), np.float32)
-  assert float(losses.color_mse(z + 1, z, np.zeros((4, 1), np.float32))) == 0.0
+  for reduction in losses.COLOR_REDUCTIONS:
+    assert float(losses.color_loss(z + 1, z, np.zeros((4, 1), np.float32), reduction)) == 0.0
 
 
 @pytest.mark.parametrize('mse', [1.0, 0.1, 1e-2, 1e-3, 2.5e-4, 1e-8])

@@ -18,41 +18,82 @@ from tests import random_poses_test
 from tests import tiny_runs
 from tests import train_utils_test
 
-_tv = jax.jit(losses.depth_tv_loss)
+_tv_map = jax.jit(losses.depth_tv_map, static_argnums=(2,))
+
+
+def _tv_map_loop(depth, weighting, kind):
+  """The release's compute_tv_norm written as a float64 loop over pixels."""
+  depth = np.asarray(depth, np.float64)
+  n, p, _ = depth.shape
+  out = np.zeros((n, p - 1, p - 1))
+  norm = (lambda x: x * x) if kind == 'l2' else abs
+  for k, i, j in np.ndindex(out.shape):
+    out[k, i, j] = norm(depth[k, i, j] - depth[k, i, j + 1]) + norm(depth[k, i, j] -
+                                                                    depth[k, i + 1, j])
+  return out if weighting is None else out * np.asarray(weighting, np.float64)
 
 
 def test_depth_tv_is_zero_on_a_plane_of_constant_depth():
   rng = np.random.default_rng(0)
   depth = np.full((3, 8, 8), 2.7, np.float32)
-  acc = rng.uniform(size=(3, 8, 8)).astype(np.float32)
-  assert float(_tv(depth, acc)) == 0.0
+  weighting = rng.uniform(size=(3, 7, 7)).astype(np.float32)
+  assert np.all(np.asarray(_tv_map(depth, weighting, 'l2')) == 0.0)
+
+
+@pytest.mark.parametrize('kind', ['l2', 'l1'])
+def test_depth_tv_map_matches_the_release_loop(kind):
+  rng = np.random.default_rng(3)
+  depth = rng.uniform(1, 3, (4, 8, 8)).astype(np.float32)
+  weighting = rng.uniform(size=(4, 7, 7)).astype(np.float32)
+  for w in (None, weighting):
+    got = np.asarray(_tv_map(depth, w, kind), np.float64)
+    assert got.shape == (4, 7, 7)
+    np.testing.assert_allclose(got, _tv_map_loop(depth, w, kind), rtol=1e-5, atol=1e-7)
 
 
 @pytest.mark.parametrize('a,b,c', [(0.3, -0.1, 1.0), (1.0, 2.0, 0.5), (0.0, 0.25, 0.9)])
 def test_depth_tv_on_a_ramp(a, b, c):
-  """d = a i + b j with opacity c everywhere: every vertical pair costs c^2 a^2, every horizontal
-  one c^2 b^2, so the loss is c^2 (a^2 + b^2)."""
+  """d = a i + b j weighted by c: every pixel costs c (a^2 + b^2) ('l2'), c (|a| + |b|) ('l1')."""
   i, j = np.meshgrid(np.arange(8), np.arange(8), indexing='ij')
   depth = np.stack([1.0 + a * i + b * j] * 2).astype(np.float32)
-  acc = np.full(depth.shape, c, np.float32)
-  assert float(_tv(depth, acc)) == pytest.approx(c**2 * (a**2 + b**2), rel=1e-5, abs=1e-7)
+  weighting = np.full((2, 7, 7), c, np.float32)
+  assert float(jnp.mean(_tv_map(depth, weighting, 'l2'))) == pytest.approx(
+      c * (a**2 + b**2), rel=1e-5, abs=1e-7)
+  assert float(jnp.mean(_tv_map(depth, weighting, 'l1'))) == pytest.approx(
+      c * (abs(a) + abs(b)), rel=1e-5, abs=1e-7)
 
 
 def test_depth_tv_hand_computed_small_patch():
-  """A 2 x 2 patch: pairs (0,0)-(0,1), (1,0)-(1,1) horizontal; (0,0)-(1,0), (0,1)-(1,1) vertical."""
+  """A 2 x 2 patch has one TV pixel, (0, 0): (1 - 2)^2 + (1 - 4)^2 = 10, times its weight."""
   depth = np.float32([[[1.0, 2.0], [4.0, 3.0]]])
-  acc = np.float32([[[1.0, 0.5], [0.2, 1.0]]])
-  horizontal = (1.0 * 0.5 * 1.0 + 0.2 * 1.0 * 1.0) / 2
-  vertical = (1.0 * 0.2 * 9.0 + 0.5 * 1.0 * 1.0) / 2
-  assert float(_tv(depth, acc)) == pytest.approx(horizontal + vertical, rel=1e-6)
+  np.testing.assert_allclose(_tv_map(depth, np.float32([[[0.5]]]), 'l2'), [[[5.0]]])
+  np.testing.assert_allclose(_tv_map(depth, None, 'l1'), [[[4.0]]])
+  with pytest.raises(ValueError, match='l2'):
+    losses.depth_tv_map(depth, None, 'l3')
 
 
-def test_depth_tv_weight_has_no_gradient_but_depth_has():
+def test_depth_tv_of_the_train_step_weights_by_stop_gradient_opacity():
+  """The step's TV (train_utils._depth_tv) weights each pixel by sg(acc of pixel 00): the
+  opacity gets no gradient, the depth does; the fine level gets the annealed weight, the coarse
+  level coarse_loss_mult alone (the release)."""
+  config = _config(patch_size=4, coarse_loss_mult=0.1)
   rng = np.random.default_rng(1)
-  depth = rng.uniform(1, 3, (2, 8, 8)).astype(np.float32)
-  acc = rng.uniform(size=(2, 8, 8)).astype(np.float32)
-  g_depth, g_acc = jax.grad(losses.depth_tv_loss, argnums=(0, 1))(depth, acc)
-  assert np.all(np.asarray(g_acc) == 0.0) and np.abs(np.asarray(g_depth)).max() > 0
+  levels = [{'distance': rng.uniform(1, 3, 32).astype(np.float32),
+             'acc': rng.uniform(size=32).astype(np.float32)} for _ in range(2)]
+
+  def total(distances, accs, tv_mult):
+    outs = [{'distance': d, 'acc': a} for d, a in zip(distances, accs)]
+    return train_utils._depth_tv(outs, 2, tv_mult, config)[0]
+  distances = [lv['distance'] for lv in levels]
+  accs = [lv['acc'] for lv in levels]
+  g_depth, g_acc = jax.grad(total, argnums=(0, 1))(distances, accs, 400.0)
+  assert all(np.all(np.asarray(g) == 0.0) for g in g_acc)
+  assert all(np.abs(np.asarray(g)).max() > 0 for g in g_depth)
+  per_level = [np.mean(_tv_map_loop(lv['distance'].reshape(2, 4, 4),
+                                    lv['acc'].reshape(2, 4, 4)[:, :-1, :-1], 'l2'))
+               for lv in levels]
+  assert float(total(distances, accs, 400.0)) == pytest.approx(
+      400.0 * per_level[1] + 0.1 * per_level[0], rel=1e-5)
 
 
 def _config(**overrides):
@@ -60,12 +101,13 @@ def _config(**overrides):
   return configs.Config(**overrides)
 
 
-def test_depth_tv_weight_anneals_log_linearly_from_400_to_0_1_over_512_steps():
+def test_depth_tv_weight_anneals_linearly_from_400_to_0_1_over_512_steps():
+  """The release's compute_tvnorm_weight: start (1 - w) + end w, w = clip(step / 512, 0, 1)."""
   config = _config(depth_tv_mult=400.0, depth_tv_mult_final=0.1, depth_tv_anneal_steps=512)
   weight = jax.jit(lambda s: train_utils.depth_tv_weight(config, s))
   assert float(weight(0)) == pytest.approx(400.0, rel=1e-6)
-  assert float(weight(256)) == pytest.approx(np.sqrt(400.0 * 0.1), rel=1e-5)
-  assert float(weight(128)) == pytest.approx(400.0 * (0.1 / 400.0)**0.25, rel=1e-5)
+  assert float(weight(256)) == pytest.approx(200.05, rel=1e-6)
+  assert float(weight(128)) == pytest.approx(400.0 * 0.75 + 0.1 * 0.25, rel=1e-6)
   for step in (512, 513, 5000):
     assert float(weight(step)) == pytest.approx(0.1, rel=1e-5)
   constant = _config(depth_tv_mult=3.0)
@@ -81,28 +123,28 @@ def _rays(near, far):
                                near=f(near), far=f(far), lossmult=f(ones))
 
 
-def test_near_far_start_at_the_fraction_and_reach_the_full_range_at_the_step():
-  config = _config(anneal_near_far_steps=256, anneal_near_far_fraction=0.5)
+@pytest.mark.parametrize('mid', [0.5, 1.0])
+def test_near_far_widen_linearly_from_the_fraction_to_the_full_range(mid):
+  """The release's anneal_nearfar: near_i = c + eta (near - c), far_i = c + eta (far - c) about
+  c = near + mid (far - near), eta = f + (1 - f) min(step / N, 1)."""
+  config = _config(anneal_near_far_steps=256, anneal_near_far_fraction=0.5,
+                   anneal_near_far_mid=mid)
   near, far = np.float32([[0.5], [2.0], [0.0]]), np.float32([[3.5], [6.0], [1.0]])
   rays = _rays(near, far)
 
   @jax.jit
   def annealed(step):
     fraction = train_utils.near_far_fraction(config, step)
-    out = train_utils.anneal_rays(rays, fraction)
+    out = train_utils.anneal_rays(rays, fraction, config.anneal_near_far_mid)
     return fraction, out.near, out.far
 
-  mid, width = (near + far) / 2, far - near
-  for step in (0, 1, 64, 128):  # RegNeRF: eta = max(step / 256, 0.5) stays 0.5 until step 128
+  centre = near + mid * (far - near)
+  for step in (0, 1, 64, 128, 192, 255):
     fraction, n, f = annealed(step)
-    assert float(fraction) == 0.5
-    np.testing.assert_allclose(n, mid - 0.25 * width, rtol=1e-6)
-    np.testing.assert_allclose(f, mid + 0.25 * width, rtol=1e-6)
-  previous = 0.5
-  for step in (129, 192, 255):  # then widens linearly
-    fraction = float(annealed(step)[0])
-    assert fraction == pytest.approx(step / 256, rel=1e-6) and fraction > previous
-    previous = fraction
+    eta = 0.5 + 0.5 * step / 256
+    assert float(fraction) == pytest.approx(eta, rel=1e-6)
+    np.testing.assert_allclose(n, centre + eta * (near - centre), rtol=1e-6, atol=1e-7)
+    np.testing.assert_allclose(f, centre + eta * (far - centre), rtol=1e-6, atol=1e-7)
   for step in (256, 257, 10000):  # the full range, exactly
     fraction, n, f = annealed(step)
     assert float(fraction) == 1.0
@@ -148,7 +190,7 @@ def test_train_step_renders_patches_and_logs_the_losses(regnerf_step):
     assert not train_utils_test._trees_equal(new_state.params, state.params)
     fractions.append(float(stats['near_far_fraction']))
     state = new_state
-  assert fractions == [0.5, 0.5, 0.75]  # steps 1..3 with N = 4
+  assert fractions == [0.625, 0.75, 0.875]  # steps 1..3 with N = 4: 0.5 + 0.5 step / 4
   assert step._cache_size() == 1
 
 
@@ -180,11 +222,10 @@ def _check_regnerf_run(state, log):
   assert int(state.step) == 6 and int(state.skipped_updates) == 0
   log.assert_finite(REGNERF_TAGS)
   assert log['loss_depth_tv'][6] > 0
-  weight = log['depth_tv_mult']  # 400 -> 0.1 over 512 steps (log-linear)
-  assert weight[1] == pytest.approx(400 * (0.1 / 400)**(1 / 512), rel=1e-5)
-  assert weight[6] == pytest.approx(400 * (0.1 / 400)**(6 / 512), rel=1e-5)
-  assert log['near_far_fraction'] == {s: f for s, f in zip(range(1, 7),
-                                                            [0.5, 0.5, 0.5, 0.5, 0.625, 0.75])}
+  weight = log['depth_tv_mult']  # 400 -> 0.1 over 512 steps (linear, as the release)
+  assert weight[1] == pytest.approx(400 * (1 - 1 / 512) + 0.1 / 512, rel=1e-5)
+  assert weight[6] == pytest.approx(400 * (1 - 6 / 512) + 0.6 / 512, rel=1e-5)
+  assert log['near_far_fraction'] == {s: 0.5 + 0.5 * s / 8 for s in range(1, 7)}
 
 
 def test_dtu_3_regnerf_trains(tmp_path):

@@ -119,8 +119,18 @@ def test_clipping_stats_of_a_real_step(setup):
   config = setup['config']
   _, stats = setup['step'](setup['state'], setup['batch'])
   assert float(stats['grad_norm_clipped']) <= config.grad_max_norm * (1 + 2e-6)
-  assert float(stats['grad_norm_value_clipped']) <= float(stats['grad_norm']) * (1 + 1e-6)
+  assert float(stats['grad_norm']) <= float(stats['grad_norm_raw']) * (1 + 1e-6)
+  assert float(stats['grad_abs_max']) <= config.grad_max_val
   assert float(stats['grad_finite']) == 1.0
+
+
+def test_clip_gradients_spreads_a_nan_and_clips_infinities_as_the_release():
+  tree = {'a': jnp.float32([0.05, -0.02, np.nan]), 'b': jnp.float32([1.0, -0.3])}
+  clipped, _ = train_utils.clip_gradients(tree, 0.1, 0.1)
+  assert all(np.all(np.isnan(a)) for a in _leaves(clipped))  # the norm multiplier is NaN
+  tree = {'a': jnp.float32([np.inf, -np.inf, 0.0])}
+  clipped, stats = train_utils.clip_gradients(tree, 0.1, 0.0)
+  np.testing.assert_array_equal(clipped['a'], np.float32([0.1, -0.1, 0.0]))
 
 
 def _random_tree(seed, scale):
@@ -135,11 +145,11 @@ def _np_clip(tree, max_val, max_norm, order='value_then_norm'):
   def by_value(ls):
     return [np.clip(a, -max_val, max_val) for a in ls] if max_val > 0 else ls
 
-  def by_norm(ls):
+  def by_norm(ls):  # the release: g * min(1, max_norm / (eps32 + |g|))
     if max_norm <= 0:
       return ls
     norm = np.sqrt(sum(np.sum(a**2) for a in ls))
-    return [a * (max_norm / norm) for a in ls] if norm > max_norm else ls
+    return [a * min(1.0, max_norm / (2.0**-23 + norm)) for a in ls]
 
   if order == 'value_then_norm':
     value = by_value(leaves)
@@ -158,15 +168,19 @@ def _np_clip(tree, max_val, max_norm, order='value_then_norm'):
 ])
 def test_clip_gradients_bounds_and_order(seed, scale, max_val, max_norm):
   tree = _random_tree(seed, scale)
-  config = _config(grad_max_val=max_val, grad_max_norm=max_norm)
-  clipped, value_clipped = jax.jit(lambda t: train_utils._clip_gradients(t, config))(tree)
+  clipped, stats = jax.jit(lambda t: train_utils.clip_gradients(t, max_val, max_norm))(tree)
   expected, expected_value = _np_clip(tree, max_val, max_norm)
   for got, want in zip(_leaves(clipped), expected):
     np.testing.assert_allclose(got, want, rtol=2e-6, atol=1e-12)
-  for got, want in zip(_leaves(value_clipped), expected_value):
-    np.testing.assert_allclose(got, want, rtol=1e-7, atol=0)
+  # the release's statistics: norm and max |g| after the value clip, norm after both
+  value_norm = np.sqrt(sum(np.sum(a**2) for a in expected_value))
+  assert float(stats['grad_norm']) == pytest.approx(value_norm, rel=2e-6)
+  assert float(stats['grad_abs_max']) == pytest.approx(max(np.abs(a).max() for a in expected_value),
+                                                       rel=1e-7)
+  assert float(stats['grad_norm_clipped']) == pytest.approx(
+      np.sqrt(sum(np.sum(a**2) for a in expected)), rel=2e-6)
   if max_val > 0:  # exact bound
-    assert max(np.abs(a).max() for a in _leaves(value_clipped)) <= np.float32(max_val)
+    assert float(stats['grad_abs_max']) <= np.float32(max_val)
     assert max(np.abs(a).max() for a in _leaves(clipped)) <= np.float32(max_val)
   if max_norm > 0:
     norm = np.sqrt(sum(np.sum(a.astype(np.float64)**2) for a in _leaves(clipped)))
@@ -178,8 +192,7 @@ def test_clip_gradients_bounds_and_order(seed, scale, max_val, max_norm):
 def test_clip_order_is_value_then_norm():
   """A tree where the order matters: one huge entry and many small ones."""
   tree = {'a': jnp.concatenate([jnp.float32([50.0]), jnp.full((99,), 0.02, jnp.float32)])}
-  config = _config(grad_max_val=0.1, grad_max_norm=0.1)
-  clipped, _ = train_utils._clip_gradients(tree, config)
+  clipped, _ = train_utils.clip_gradients(tree, 0.1, 0.1)
   value_first, _ = _np_clip(tree, 0.1, 0.1, 'value_then_norm')
   norm_first, _ = _np_clip(tree, 0.1, 0.1, 'norm_then_value')
   got = np.asarray(clipped['a'])
@@ -213,6 +226,23 @@ def test_nan_gradient_is_skipped(setup, kind):
   assert int(after.skipped_updates) == 1 and int(after.step) == int(state.step) + 2
   assert not _trees_equal(after.params, state.params)
   assert all(np.all(np.isfinite(a)) for a in _leaves(after.params))
+
+
+def test_an_update_that_overflows_is_skipped(setup):
+  """A finite gradient with a learning rate of 1e39 makes the new parameters inf: the guard
+  checks the updated state too, and counts consecutive skips."""
+  config = dataclasses.replace(setup['config'], lr_init=1e39, lr_final=1e38, lr_delay_steps=0)
+  step = jax.jit(train_utils.make_train_step(setup['model'], config))
+  state = setup['state']
+  first, stats = step(state, setup['batch'])
+  assert float(stats['grad_finite']) == 0.0
+  assert _trees_equal(first.params, state.params) and _trees_equal(first.opt_state,
+                                                                   state.opt_state)
+  second, _ = step(first, setup['batch'])
+  assert int(second.skipped_updates) == 2 and int(second.consecutive_skips) == 2
+  good, _ = setup['step'](second, setup['batch'])  # a sane learning rate resets the run of skips
+  assert int(good.consecutive_skips) == 0 and int(good.skipped_updates) == 2
+  assert all(np.all(np.isfinite(a)) for a in _leaves(good.params))
 
 
 def test_nan_gradient_poisons_params_without_the_check():
