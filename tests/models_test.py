@@ -25,10 +25,10 @@ def _rays(seed=0, n=NUM_RAYS):
 
 
 def _model(max_deg_point=16, activation=jax.nn.relu, matmul_dtype='float32', net_depth=4,
-           skip_layer=2):
+           skip_layer=2, kernel_init='glorot_uniform'):
   mlp = models.MLP(net_depth=net_depth, net_width=32, net_depth_condition=1,
                    net_width_condition=16, skip_layer=skip_layer, activation=activation,
-                   matmul_dtype=matmul_dtype)
+                   matmul_dtype=matmul_dtype, kernel_init=kernel_init)
   return models.MipNerfModel(num_samples=NUM_SAMPLES, max_deg_point=max_deg_point,
                              rgb_padding=RGB_PAD, mlp=mlp)
 
@@ -224,7 +224,12 @@ def test_rgb_within_padded_range(tiny):
 
 
 def test_normals_match_finite_differences_of_density(tiny):
-  model, rays, params = tiny['model'], tiny['rays'], tiny['params']
+  # He-uniform kernels: Glorot's smaller weights leave some samples with a density gradient so
+  # small that float32 rounding turns its direction by ~1e-3 (measured 6e-4), which says nothing
+  # about the code.
+  model = _model(kernel_init='he_uniform')
+  rays = tiny['rays']
+  params = _init(model, rays, *tiny['masks'])
   _, vm = tiny['masks']
   # Keep bands < 8: a float32 gradient through sin(2^k x) carries ~2^k x 1e-7 of rounding, so
   # through bands up to 2^15 the normal's direction is only good to ~1e-2 whatever the code does

@@ -66,8 +66,12 @@ def test_backward_products_get_bf16_operands_in_the_compiled_mlp():
     assert operands(d).count('xf32>') == 2, d
 
 
-def _mlp_pair(width=64, depth=8):
-  common = dict(net_depth=depth, net_width=width, skip_layer=4, net_width_condition=width // 2)
+def _mlp_pair(width=64, depth=8, kernel_init='he_uniform'):
+  # He-uniform: the stated error tolerances were measured at its (larger) activations; with the
+  # default Glorot-uniform the first layer's gradient error is larger for bf16 and float32-backward
+  # bf16 alike (0.12 relative).
+  common = dict(net_depth=depth, net_width=width, skip_layer=4, net_width_condition=width // 2,
+                kernel_init=kernel_init)
   return models.MLP(**common), models.MLP(matmul_dtype='bfloat16', **common)
 
 
@@ -82,14 +86,14 @@ def test_bf16_parameters_are_float32_ones_same_names_shapes_and_init():
     np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
 
 
-def _forward_only_bf16_dense(features, matmul_dtype):
+def _forward_only_bf16_dense(features, matmul_dtype, kernel_init):
   """The previous bf16 layer: forward operands cast, the backward products left to autodiff
   (which runs them with float32 operands)."""
   def dot_general(lhs, rhs, dims, precision=None, preferred_element_type=None):
     del preferred_element_type
     return jax.lax.dot_general(lhs.astype(BF16), rhs.astype(BF16), dims, precision=precision,
                                preferred_element_type=jnp.float32)
-  return nn.Dense(features, kernel_init=jax.nn.initializers.he_uniform(), dot_general=dot_general)
+  return nn.Dense(features, kernel_init=kernel_init, dot_general=dot_general)
 
 
 def test_bf16_outputs_and_gradients_stay_close_to_float32(monkeypatch):
@@ -131,10 +135,10 @@ def test_bf16_outputs_and_gradients_stay_close_to_float32(monkeypatch):
   assert not np.array_equal(np.asarray(out16[0]), np.asarray(out32[0]))
 
 
-def _unmodified_dense(features, matmul_dtype):
+def _unmodified_dense(features, matmul_dtype, kernel_init):
   """The float32 layer as it was before the bf16 custom VJP (flax's nn.Dense)."""
   assert matmul_dtype == 'float32'
-  return nn.Dense(features, kernel_init=jax.nn.initializers.he_uniform())
+  return nn.Dense(features, kernel_init=kernel_init)
 
 
 def test_float32_is_bit_identical_to_the_unmodified_layer(monkeypatch):
@@ -149,7 +153,7 @@ def test_float32_is_bit_identical_to_the_unmodified_layer(monkeypatch):
   new = grads_and_outputs(mlp32)
   monkeypatch.setattr(models, '_dense', _unmodified_dense)
   old = grads_and_outputs(models.MLP(net_depth=4, net_width=32, skip_layer=4,
-                                     net_width_condition=16))
+                                     net_width_condition=16, kernel_init='he_uniform'))
   for a, b in zip(jax.tree_util.tree_leaves(new), jax.tree_util.tree_leaves(old)):
     np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
 

@@ -218,10 +218,11 @@ REGNERF_TAGS = ('loss', 'loss_color', 'loss_depth_tv', 'loss_depth_tv_weighted',
                 'near_far_fraction', 'psnr_level1', 'grad_norm')
 
 
-def _check_regnerf_run(state, log):
+def _check_regnerf_run(state, log, depth_tv_on=True):
   assert int(state.step) == 6 and int(state.skipped_updates) == 0
   log.assert_finite(REGNERF_TAGS)
-  assert log['loss_depth_tv'][6] > 0
+  # The release's LLFF RegNeRF weights the depth smoothness by opacity x 0 (regnerf_llff.gin).
+  assert (log['loss_depth_tv'][6] > 0) == depth_tv_on
   weight = log['depth_tv_mult']  # 400 -> 0.1 over 512 steps (linear, as the release)
   assert weight[1] == pytest.approx(400 * (1 - 1 / 512) + 0.1 / 512, rel=1e-5)
   assert weight[6] == pytest.approx(400 * (1 - 6 / 512) + 0.6 / 512, rel=1e-5)
@@ -243,5 +244,6 @@ def test_llff_3_regnerf_trains(tmp_path):
   writers.write_scene(scenes.get_scene('forward'), root, 128, fmt='llff', factors=(8,))
   state, _, log = tiny_runs.train_tiny(['llff_3_regnerf'], [
       f"Config.data_dir = '{root}'", f"Config.checkpoint_dir = '{tmp_path}/run'",
-      'Config.anneal_near_far_steps = 8'])
-  _check_regnerf_run(state, log)
+      'Config.anneal_near_far_steps = 8', 'Config.anneal_near_far_fraction = 0.5',
+      'Config.anneal_near_far_mid = 0.5'])
+  _check_regnerf_run(state, log, depth_tv_on=False)
