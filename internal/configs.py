@@ -8,10 +8,7 @@ import gin
 from internal import models  # noqa: F401  (registers the model configurables before parsing)
 from internal import nerf_model  # noqa: F401  (registers NerfModel before parsing)
 from internal import render_config  # noqa: F401  (registers RenderConfig)
-
-
-class ConfigError(ValueError):
-  """A configuration problem, with a one-line message that names the file or binding."""
+from internal.errors import ConfigError  # noqa: F401  (configs.ConfigError, used widely)
 
 
 @gin.configurable
@@ -107,6 +104,8 @@ class Config:
   visualize_every: int = 5000  # Steps between test renders in TensorBoard (0 disables).
   max_checkpoints: int = 3  # Checkpoints kept.
   debug_disable_jit: bool = False  # Run the train step eagerly (debugging).
+  max_consecutive_skipped_updates: int = 100  # train.py stops with an error after this many
+  #   updates in a row were skipped as non-finite (degenerate cameras, a diverging learning rate).
 
 
 def _first_line(error):
@@ -140,8 +139,8 @@ def load_config(gin_configs=(), gin_bindings=()):
   try:
     gin.parse_config_files_and_bindings(list(gin_configs), list(gin_bindings),
                                         skip_unknown=False)
-  except (ValueError, KeyError, SyntaxError, ImportError, TypeError) as e:
-    raise ConfigError(f'Bad gin configuration: {_first_line(e)}') from None
+  except (ValueError, KeyError, SyntaxError, ImportError, TypeError, OSError) as e:
+    raise ConfigError(f'Bad gin configuration: {_first_line(e)}') from None  # OSError: include
   try:
     return Config()
   except (ValueError, TypeError) as e:

@@ -23,13 +23,15 @@ import imageio.v3 as iio
 import imageio_ffmpeg
 import numpy as np
 
+from internal.errors import FreenerfError
+
 # Anchor colours of the depth colour map, dark (far) to bright (near), luminance increasing.
 SUNSET = np.array([[0.02, 0.02, 0.12], [0.23, 0.07, 0.42], [0.55, 0.13, 0.50],
                    [0.85, 0.30, 0.38], [0.98, 0.60, 0.25], [0.99, 0.92, 0.60]])
 DEPTH_MODES = ('depth', 'disparity')
 
 
-class VideoEncodingError(RuntimeError):
+class VideoEncodingError(FreenerfError, RuntimeError):
   """An mp4 could not be written; the one-line message says why and where the PNG frames are."""
 
 
