@@ -27,6 +27,7 @@ import jax
 import numpy as np
 
 from internal import camera
+from internal import errors
 from internal import rays as rays_lib
 
 SPLITS_FILE = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))),
@@ -39,8 +40,9 @@ RAY_KINDS = ('pinhole', 'near_origin', 'ndc')
 NDC_NEAR = 1.0
 
 
-class DatasetError(ValueError):
-  """A dataset on disk cannot be loaded as asked; the message names the file and the fix."""
+DatasetError = errors.DatasetError  # A dataset on disk cannot be loaded as asked (one line).
+# |R^T R - I| allowed of a camera rotation: files store rotations to a few digits at least.
+ROTATION_TOLERANCE = 1e-2
 
 
 @dataclasses.dataclass(frozen=True)
@@ -183,7 +185,36 @@ def _check_pose(frame, source, k):
   if abs(np.linalg.det(matrix[:3, :3])) < 1e-8:
     raise DatasetError(f'{source}: frame {k} transform_matrix has a singular rotation; '
                        'fix the camera pose')
+  check_rotation(matrix[:3, :3], source, k, 'transform_matrix')
   return matrix
+
+
+def check_rotation(rotation, source, frame, what='rotation'):
+  """Raises DatasetError unless the camera rotation [3, 3] is finite and orthonormal."""
+  rotation = np.asarray(rotation, dtype=np.float64)
+  if not np.all(np.isfinite(rotation)):
+    raise DatasetError(f'{source}: frame {frame} {what} is not finite; fix the camera pose')
+  error = np.abs(rotation.T @ rotation - np.eye(3)).max()
+  if not error <= ROTATION_TOLERANCE:
+    raise DatasetError(f'{source}: frame {frame} {what} is not a rotation (|R^T R - I| = '
+                       f'{error:.3g}, its axes must be orthonormal); fix the camera pose')
+
+
+def check_focal(focal, source, frame, what='focal length'):
+  """Raises DatasetError unless a focal length in pixels is finite and positive."""
+  if not (np.isfinite(focal) and focal > 0):
+    raise DatasetError(f'{source}: frame {frame} has {what} {float(focal)!r}; it must be a finite '
+                       'number of pixels > 0; fix the camera intrinsics')
+
+
+def camera_angle(meta, source):
+  """The horizontal field of view of a transforms file, checked to lie in (0, pi) radians."""
+  angle = meta.get('camera_angle_x')
+  if isinstance(angle, bool) or not isinstance(angle, (int, float)) or not (
+      np.isfinite(angle) and 0 < angle < np.pi):
+    raise DatasetError(f'{source}: camera_angle_x = {angle!r}; it must be a field of view in '
+                       '(0, pi) radians; fix the file')
+  return float(angle)
 
 
 def _image_path(data_dir, frame, source, k):
@@ -218,6 +249,9 @@ def read_depth(path, shape):
     raise DatasetError(f'{path}: cannot read depth ({one_line(e)}); regenerate it') from e
   if depth.shape != tuple(shape):
     raise DatasetError(f'{path}: depth of shape {depth.shape} but its image is {tuple(shape)}; '
+                       'regenerate it')
+  if not np.all(np.isfinite(depth)):
+    raise DatasetError(f'{path}: depth holds NaN or inf (use 0 where there is none); '
                        'regenerate it')
   return depth
 
@@ -322,6 +356,7 @@ def load_blender(data_dir, split, factor=1, white_background=True, num_train_vie
                        'python -m internal.synthetic --out DIR)')
   source = os.path.join(data_dir, f'transforms_{split}.json')
   meta = _read_json(source)
+  angle = camera_angle(meta, source)
   frames = meta['frames']
   ids = _select_ids(split, len(frames), source, num_train_views, train_ids, num_test_views,
                     splits_file)
@@ -330,7 +365,7 @@ def load_blender(data_dir, split, factor=1, white_background=True, num_train_vie
   alphas = images[..., 3] if images.shape[-1] == 4 else None
   rgb = composite(images, white_background) if alphas is not None else images
   h, w = images.shape[1] // factor, images.shape[2] // factor
-  full_focal = camera.focal_from_fov(float(meta['camera_angle_x']), images.shape[2])
+  full_focal = camera.focal_from_fov(angle, images.shape[2])
   return Views(
       images=downsample(rgb, factor).astype(np.float32),
       c2w=poses.astype(np.float32),
@@ -348,6 +383,15 @@ def image_rays(views, i):
   'near_origin': the same with origins moved onto the plane z = 0 (DTU); 'ndc': `camera.ndc_rays`
   with near plane NDC_NEAR (LLFF; near 0, far 1).
   """
+  rays = _image_rays(views, i)
+  for name, value in zip(rays_lib.Rays.__dataclass_fields__, jax.tree_util.tree_leaves(rays)):
+    if not np.all(np.isfinite(value)):
+      raise DatasetError(f'view {views.names[i]}: its camera gives non-finite rays ({name}); '
+                         'check its pose and intrinsics')
+  return rays
+
+
+def _image_rays(views, i):
   c2w = views.c2w[i]
   if views.ray_kind == 'ndc':
     return camera.ndc_rays(c2w, views.h, views.w, views.focal, near=NDC_NEAR)

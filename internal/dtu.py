@@ -124,6 +124,9 @@ def read_cameras(data_dir, num_views=NUM_VIEWS):
     except ValueError as e:
       raise datasets.DatasetError(f'{path}: degenerate projection matrix ({e}); restore the '
                                   'file') from e
+    for what, focal in (('focal length f_x', k[0, 0]), ('focal length f_y', k[1, 1])):
+      datasets.check_focal(focal, path, view_id, what)
+    datasets.check_rotation(rotation, path, view_id)
     intrinsics.append(k)
     c2w.append(camera.c2w_from_extrinsics(rotation, t))
   return np.stack(intrinsics), np.stack(c2w)

@@ -56,6 +56,13 @@ def read_poses_bounds(path):
   matrices, bounds = table[:, :15].reshape(-1, 3, 5), table[:, 15:]
   if np.any(bounds <= 0):
     raise datasets.DatasetError(f'{path}: depth bounds must be positive; regenerate it')
+  for k, matrix in enumerate(matrices):  # Intrinsics and rotation of every frame (row).
+    height, width, focal = matrix[:, 4]
+    if not (height >= 1 and width >= 1):
+      raise datasets.DatasetError(f'{path}: frame {k} has image size {height:g}x{width:g}; it '
+                                  'must be at least 1x1 pixels; regenerate it')
+    datasets.check_focal(focal, path, k)
+    datasets.check_rotation(matrix[:, :3], path, k)
   down, right, back = matrices[:, :, 0], matrices[:, :, 1], matrices[:, :, 2]
   c2w = np.tile(np.eye(4), (len(table), 1, 1))
   c2w[:, :3, 0], c2w[:, :3, 1], c2w[:, :3, 2], c2w[:, :3, 3] = right, -down, back, matrices[:, :, 3]
