@@ -14,6 +14,9 @@ import time
 
 import jax
 
+from internal import errors
+from internal.errors import CheckpointError
+
 CLOCK_FILE = 'train_clock.json'
 
 
@@ -25,9 +28,9 @@ def read_records(checkpoint_dir):
   try:
     with open(path) as f:
       return {int(step): record for step, record in json.load(f)['steps'].items()}
-  except (ValueError, KeyError, TypeError) as e:
-    raise ValueError(f'{path} is not a train clock file ({e}); delete it to start the clock '
-                     'from zero.') from None
+  except (ValueError, KeyError, TypeError, AttributeError) as e:
+    raise CheckpointError(f'{path} is not a train clock file ({e}); delete it to start the '
+                          'clock from zero.') from None
 
 
 def record_for(checkpoint_dir, step):
@@ -36,14 +39,22 @@ def record_for(checkpoint_dir, step):
 
 
 def write_record(checkpoint_dir, step, record):
-  """Adds {step: record} to the run's clock file (write to a temporary file, then rename)."""
+  """Adds {step: record} to the run's clock file (write to a temporary file, then rename; call it
+  only once the step's checkpoint is committed, so every record has its checkpoint)."""
   records = read_records(checkpoint_dir)
   records[int(step)] = dict(record)
   path = os.path.join(checkpoint_dir, CLOCK_FILE)
   tmp = f'{path}.tmp{os.getpid()}'
-  with open(tmp, 'w') as f:
-    json.dump({'steps': {str(k): records[k] for k in sorted(records)}}, f, indent=1)
-  os.replace(tmp, path)
+  try:
+    with open(tmp, 'w') as f:
+      json.dump({'steps': {str(k): records[k] for k in sorted(records)}}, f, indent=1)
+    os.replace(tmp, path)
+  except OSError as e:
+    if os.path.exists(tmp):
+      os.remove(tmp)  # A full disk must not keep half a file.
+    full = 'no space left on device' if errors.disk_full(e) else errors.one_line(e)
+    raise CheckpointError(f'{path}: cannot record the training time of step {step} ({full}); its '
+                          'checkpoint is saved: free some space and run train.py again') from None
 
 
 class WallClock:

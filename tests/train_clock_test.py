@@ -5,6 +5,7 @@ import os
 import numpy as np
 import pytest
 
+from internal import errors
 from internal import logging_utils
 from internal import train_clock
 from tests import tiny_runs
@@ -67,7 +68,7 @@ def test_records_round_trip_and_replace_the_file_atomically(tmp_path):
 
 def test_a_corrupt_clock_file_names_itself(tmp_path):
   (tmp_path / train_clock.CLOCK_FILE).write_text('{"stepz": 1}')
-  with pytest.raises(ValueError, match='train_clock.json is not a train clock file'):
+  with pytest.raises(errors.CheckpointError, match='train_clock.json is not a train clock file'):
     train_clock.read_records(str(tmp_path))
 
 
