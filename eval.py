@@ -1,21 +1,30 @@
-"""Evaluates the latest checkpoint on the test views: images, metrics.json and metrics.csv.
+"""Evaluates the newest intact checkpoint on the test views: images, metrics.json and metrics.csv.
 
-    python eval.py --gin_configs configs/demo.gin
+    python eval.py --gin_configs configs/demo.gin [--force]
 
 Each metrics file also states the result's cost: the checkpoint's training seconds and steps
-(train_clock.json) and the render seconds per image.
+(train_clock.json) and the render seconds per image. A run trained on other data (its saved
+config.gin names another loader or scene) is refused unless --force.
 """
 import json
 
+from internal import cli
 from internal import evaluation
 from internal import experiment
 
 evaluate = evaluation.evaluate
 
 
-def main():
-  _, config = experiment.parse_flags(__doc__.splitlines()[0])
-  print(json.dumps(evaluate(config), indent=2))
+def add_flags(parser):
+  parser.add_argument('--force', action='store_true',
+                      help="evaluate even when the run's config.gin names other data")
+
+
+def main(argv=None):
+  """The script: one `error: ...` line and exit status 1 on a bad setting, folder or result."""
+  with cli.reported():
+    args, config = experiment.parse_flags(__doc__.splitlines()[0], argv, add_flags)
+    print(json.dumps(evaluate(config, force=args.force), indent=2))
 
 
 if __name__ == '__main__':

@@ -12,17 +12,19 @@ Blender orbit, the LLFF spiral or the DTU spiral, chosen by Config.dataset_loade
 """
 import dataclasses
 import os
-import sys
 import time
 
 import numpy as np
 
 from internal import camera_paths
+from internal import cli
 from internal import experiment
 from internal import parallel
 from internal import render_config
 from internal import render_utils
 from internal import video
+from internal.errors import ConfigError
+from internal.errors import DatasetError
 
 
 def add_flags(parser):
@@ -62,16 +64,16 @@ def frame_views(args, config, rc):
       poses, name = camera_paths.build_path(config.dataset_loader, train.c2w,
                                             *scene_bounds(train), rc), 'path'
   except (ValueError, FileNotFoundError) as e:
-    sys.exit(f'error: {e}')
+    raise DatasetError(str(e)) from None
   return render_utils.views_with_cameras(train, poses), name
 
 
 def preview(views, factor):
-  """`views` at 1 / factor resolution; exits with one line on a bad factor."""
+  """`views` at 1 / factor resolution; ConfigError on a bad factor."""
   try:
     return render_utils.downscale_views(views, factor)
   except ValueError as e:
-    sys.exit(f'error: --factor: {e}')
+    raise ConfigError(f'--factor: {e}') from None
 
 
 def render_run(config, views, normals, desc='render'):
@@ -115,13 +117,10 @@ def report_rate(seconds, views, label):
 
 
 def write_frames(writer, frames):
-  """Adds every frame, then writes the videos; exits with one line when encoding fails."""
+  """Adds every frame, then writes the videos (VideoEncodingError names the failed video)."""
   for out in frames:
     writer.add(out)
-  try:
-    writer.finish()
-  except video.VideoEncodingError as e:
-    sys.exit(f'error: {e}')
+  writer.finish()
   print(f'Wrote {writer.folder}')
 
 
@@ -135,10 +134,16 @@ def ground_truth(views, i):
 
 
 def compare(args, rc, suffix):
-  """Ground truth | first run | second run on the test views, under the second run."""
+  """Ground truth | first run | second run on the test views, under the second run.
+
+  Every run folder is checked (config.gin, settings, an intact checkpoint folder) before anything
+  is rendered.
+  """
   if args.gin_configs:
-    sys.exit('error: --compare_checkpoint_dirs reads each run\'s config.gin; pass overrides with '
-             '--gin_bindings, not --gin_configs.')
+    raise ConfigError('--compare_checkpoint_dirs reads each run\'s config.gin; pass overrides '
+                      'with --gin_bindings, not --gin_configs.')
+  for run_dir in args.compare_checkpoint_dirs:
+    experiment.open_checkpoints(experiment.load_run_config(run_dir, args.gin_bindings)).close()
   runs, rates = [], []
   for run_dir in args.compare_checkpoint_dirs:  # One at a time: gin holds one run's model.
     config = experiment.load_run_config(run_dir, args.gin_bindings)
@@ -150,8 +155,8 @@ def compare(args, rc, suffix):
   (_, first_views, first_step, _), (config, views, step, _) = runs
   if first_views.c2w.shape != views.c2w.shape or not np.allclose(first_views.c2w, views.c2w,
                                                                   atol=1e-5):
-    sys.exit('error: the two runs have different test cameras; bind the same Config.data_dir and '
-             'Config.num_test_views with --gin_bindings.')
+    raise ConfigError('the two runs have different test cameras; bind the same Config.data_dir '
+                      'and Config.num_test_views with --gin_bindings.')
   name = f'compare_{os.path.basename(os.path.normpath(args.compare_checkpoint_dirs[0]))}'
   folder = os.path.join(config.checkpoint_dir, f'render_step_{step}',
                         f'{name}_step_{first_step}{suffix}')
@@ -162,19 +167,29 @@ def compare(args, rc, suffix):
 
 
 def main(argv=None):
+  """The script (returns the frame rate): one `error: ...` line and exit status 1 on bad flags,
+  settings, folders or encoding."""
+  with cli.reported():
+    return _main(argv)
+
+
+def _main(argv):
   args, config = experiment.parse_flags(__doc__.splitlines()[0], argv, add_flags,
-                                        require_checkpoint_dir=False)
+                                        require_checkpoint_dir=False, require_data=False)
   rc = render_config.RenderConfig()
   if args.num_frames is not None:
     rc = dataclasses.replace(rc, num_frames=args.num_frames)
+  if args.num_frames is not None and args.num_frames < 1:
+    raise ConfigError(f'--num_frames {args.num_frames} is not allowed; use an integer >= 1.')
+  if args.factor < 1:
+    raise ConfigError(f'--factor {args.factor} is not allowed; use an integer >= 1.')
   if args.poses and args.path == 'test':
-    sys.exit('error: pass either --poses or --path test, not both.')
+    raise ConfigError('pass either --poses or --path test, not both.')
   suffix = f'_factor{args.factor}' if args.factor != 1 else ''
   if args.compare_checkpoint_dirs:
     return compare(args, rc, suffix)
-  if config.checkpoint_dir is None:
-    sys.exit('error: Config.checkpoint_dir is not set; bind it in a gin file or with '
-             '--gin_bindings "Config.checkpoint_dir = \'DIR\'".')
+  experiment.validate(config)
+  experiment.open_checkpoints(config).close()  # A mistyped folder fails here, before any work.
   views, name = frame_views(args, config, rc)
   views = preview(views, args.factor)
   step, frames = render_run(config, views, args.normals)

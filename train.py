@@ -1,20 +1,29 @@
-"""Trains FreeNeRF (or mip-NeRF) on one scene; resumes from the latest checkpoint.
+"""Trains FreeNeRF (or mip-NeRF) on one scene; resumes from the newest intact checkpoint.
 
     python train.py --gin_configs configs/demo.gin [--gin_bindings "Config.max_steps = 100"]
+
+Exit status 1 with one `error: ...` line for a bad setting, file or folder (checked before
+anything is written), a run folder in use, a run that only skips updates or a failed write;
+128 + the signal number after SIGTERM / SIGINT, with a checkpoint of the step it stopped at.
 """
-import sys
+import contextlib
 import time
 
 import jax
 import tqdm
 
 from internal import checkpoints
+from internal import cli
 from internal import datasets
+from internal import errors
 from internal import evaluation
 from internal import experiment
 from internal import logging_utils
 from internal import parallel
 from internal import render_utils
+from internal import run_lock
+from internal import skip_guard
+from internal import stop_signals
 from internal import train_clock
 from internal import train_utils
 
@@ -35,35 +44,85 @@ def timed_evaluations(config, start_seconds):
   return sorted(t for t in (config.eval_at_train_seconds or ()) if t > start_seconds)
 
 
+def closing(stack, close):
+  """Registers `close` on `stack`; while another error propagates, a failure of `close` (a full
+  disk again) must not replace it."""
+  def exit_fn(exc_type, exc, traceback):
+    try:
+      close()
+    except Exception:  # pylint: disable=broad-except
+      if exc is None:
+        raise
+    return False
+  stack.push(exit_fn)
+
+
+def check_devices(config, mesh):
+  """Raises ConfigError unless the batch (and its micro-batches) and the render chunk split over
+  the devices and hosts; run before anything is written."""
+  try:
+    local_batch = parallel.local_batch_size(config.batch_size, mesh)
+    if config.visualize_every or config.eval_at_train_seconds:
+      parallel.check_divisible(config.render_chunk_size, mesh, 'Config.render_chunk_size')
+  except ValueError as e:
+    raise errors.ConfigError(str(e)) from None
+  if local_batch % config.grad_accum_steps:
+    raise errors.ConfigError(f'Config.grad_accum_steps = {config.grad_accum_steps} does not divide '
+                             f'the {local_batch} rays per host; use a divisor.')
+  return local_batch
+
+
 def train(config):
   """Runs (or resumes) training to config.max_steps (or Config.max_train_seconds).
 
-  Every checkpoint gets a train_clock.json record of the training time that produced it; the
-  test views are scored at the training times of Config.eval_at_train_seconds (and at the end).
+  Every checkpoint gets a train_clock.json record of the training time that produced it (once
+  it is committed); the test views are scored at the training times of
+  Config.eval_at_train_seconds (and at the end). The run folder is locked while training
+  (`internal.run_lock`). SIGTERM / SIGINT stop the loop after the current step, write a
+  checkpoint and raise errors.Interrupted. Raises the library's typed errors on bad settings or
+  data (before anything is written), on a run that only skips updates and on write failures.
   """
+  experiment.validate(config)
+  run_lock.check_free(config.checkpoint_dir)  # A second run fails before loading any data.
+  mesh = parallel.make_mesh()
+  local_batch = check_devices(config, mesh)
   train_views = experiment.load_views(config, 'train')
-  test_views = experiment.load_views(config, 'test') if config.visualize_every else None
+  test_views = None  # Loaded up front (when used), so its errors also precede every write.
+  if config.visualize_every or config.eval_at_train_seconds:
+    test_views = experiment.load_views(config, 'test')
   model = experiment.build_model(config)
-  checkpointer = checkpoints.Checkpointer(config.checkpoint_dir, config.max_checkpoints)
-  state = experiment.fresh_state(model, config, train_views)
-  restored = checkpointer.restore_latest(state)
-  state = state if restored is None else restored
+  lock = run_lock.RunLock(config.checkpoint_dir) if jax.process_index() == 0 else None
+  with contextlib.ExitStack() as stack:
+    stop = stack.enter_context(stop_signals.StopSignals())
+    if lock is not None:
+      stack.enter_context(lock)
+      if lock.stale:
+        print(f'note: taking over {lock.path} from a run that did not release it '
+              f'({run_lock.describe(lock.stale)}; killed?).')
+    checkpointer = checkpoints.Checkpointer(config.checkpoint_dir, config.max_checkpoints)
+    closing(stack, checkpointer.close)
+    state = experiment.fresh_state(model, config, train_views)
+    restored = experiment.restore_latest(checkpointer, state, config, quarantine=True)
+    state = state if restored is None else restored
+    return _train_loop(config, model, mesh, local_batch, train_views, test_views, state,
+                       checkpointer, stop, stack)
+
+
+def _train_loop(config, model, mesh, local_batch, train_views, test_views, state, checkpointer,
+                stop, stack):
+  """The loop of `train` from the restored (or fresh) `state`; writers close through `stack`."""
   start = int(state.step)
-  try:
-    resumed = train_clock.record_for(config.checkpoint_dir, start) if start else None
-  except ValueError as e:
-    sys.exit(f'error: {e}')
+  resumed = train_clock.record_for(config.checkpoint_dir, start) if start else None
   if start:
     print(f'Resuming from step {start} ({checkpointer.directory}).')
     if resumed is None:
       print(f'note: no train_clock.json record for step {start}; training time restarts at 0.')
+  if start >= config.max_steps:
+    print(f'Step {start} already reaches Config.max_steps = {config.max_steps}; nothing to train.')
+    return state
   logging_utils.save_gin_config(config.checkpoint_dir)
   logger = logging_utils.SummaryLogger(config.checkpoint_dir)
-  mesh = parallel.make_mesh()
-  try:
-    local_batch = parallel.local_batch_size(config.batch_size, mesh)
-  except ValueError as e:
-    sys.exit(f'error: {e}')
+  closing(stack, logger.close)
   patch_camera, pose_pool = experiment.patch_setup(config, train_views)
   state = parallel.replicate(state, mesh)
   pose_pool = None if pose_pool is None else parallel.replicate(pose_pool, mesh)
@@ -73,19 +132,26 @@ def train(config):
   clock = train_clock.WallClock(config.max_train_seconds, resumed,
                                 sync=bool(config.eval_at_train_seconds))
   eval_times = timed_evaluations(config, clock.offset)
-  evaluator = evaluation.Evaluator(config, model, mesh, progress=False) if eval_times else None
+  evaluator = (evaluation.Evaluator(config, model, mesh, progress=False, views=test_views)
+               if eval_times else None)
   last_eval_step = None
   render_fn = None
   if config.visualize_every:  # The evaluator's render function when there is one: one compile.
     render_fn = evaluator.render_fn if evaluator else render_utils.make_render_fn(model, config)
+  guard = skip_guard.SkipGuard(config.max_consecutive_skipped_updates, start,
+                               jax.device_get(state.skipped_updates))
+
+  def check_skips(step):
+    guard.check(state, step, checkpointer.latest_step(), config.lr_init)
 
   def write_clock(step, seconds):
     if jax.process_index() == 0:
       train_clock.write_record(config.checkpoint_dir, step, clock.record(seconds))
 
   def save_checkpoint(step, seconds):
-    checkpointer.save(state)
-    write_clock(step, seconds)
+    check_skips(step)  # Never checkpoint a run that only skips (its state is the old one).
+    checkpointer.save(state)  # Returns once committed (raises on non-finite or a failed write),
+    write_clock(step, seconds)  # so the clock never records a step without its checkpoint.
   # The batch stream depends on (seed, resume step, host), so a resumed run is reproducible and
   # every host draws its own rays of the global batch.
   sampler = datasets.BatchSampler(datasets.RayDataset.from_views(train_views), local_batch,
@@ -93,8 +159,11 @@ def train(config):
                                   precrop_steps=config.precrop_steps,
                                   precrop_fraction=config.precrop_fraction, start_step=start)
   bar = tqdm.tqdm(total=config.max_steps, initial=start, desc='train', dynamic_ncols=True)
+  closing(stack, bar.close)
   last_step, last_seconds = start, clock.offset
+  step, seconds, saved_step = start, clock.offset, None
   put = lambda batch: parallel.shard_batch(batch, mesh)  # on the prefetch thread
+  stop.defer()  # From here a SIGTERM / SIGINT stops the loop after the step in flight.
   with datasets.prefetch(sampler, depth=3, put_fn=put) as batches:
     for step in range(start + 1, config.max_steps + 1):
       state, stats = step_fn(state, next(batches), pose_pool)
@@ -108,6 +177,7 @@ def train(config):
         stats = jax.device_get(stats)  # The only host sync: every print_every steps.
         if not clock.sync:  # Read the clock after the sync: the time computed, not dispatched.
           seconds = clock.train_seconds()
+        check_skips(step)
         # Rates from the training clock: evaluations and the compiling step are not in them.
         timed_steps = step - last_step - (1 if last_step == start else 0)
         if timed_steps > 0:
@@ -126,6 +196,7 @@ def train(config):
         with clock.paused():  # Checkpointing and scoring are not training time.
           save_checkpoint(step, seconds)
           summary = evaluator(state.params, step, clock.record(seconds))
+        saved_step = step
         write_clock(step, seconds)  # The record again, with this evaluation's time.
         logger.scalars(step, {k: v for k, v in summary.items() if isinstance(v, float)},
                        prefix='eval/')
@@ -135,19 +206,24 @@ def train(config):
         last_eval_step = step
       elif step % config.checkpoint_every == 0 or last:
         save_checkpoint(step, seconds)
+        saved_step = step
       if config.visualize_every and step % config.visualize_every == 0:
         with clock.paused():
           begin = time.perf_counter()
           log_test_render(logger, render_fn, state, test_views, config, step)
           logger.scalars(step, {'render_seconds': time.perf_counter() - begin}, prefix='test/')
-      if out_of_time:
+      if out_of_time or stop.signum:
         break
-  bar.close()
-  checkpointer.close()
-  logger.close()
+  if stop.signum:
+    if saved_step != step:
+      jax.block_until_ready(state)
+      save_checkpoint(step, clock.train_seconds())
+    raise errors.Interrupted(f'{stop_signals.name(stop.signum)} at step {step}: checkpoint '
+                             f'{step} is saved in {checkpointer.directory}; run the same command '
+                             'to resume', stop.signum)
   skipped = int(state.skipped_updates)
   if skipped:
-    print(f'warning: {skipped} updates were skipped because their gradient was not finite.')
+    print(f'warning: {skipped} updates were skipped because they were not finite.')
   return state
 
 
@@ -159,10 +235,14 @@ def add_flags(parser):
   parser.add_argument('--process_id', type=int, help="this host's index")
 
 
-def main():
-  args, config = experiment.parse_flags(__doc__.splitlines()[0], extra_flags=add_flags)
-  parallel.initialize_distributed(args.coordinator_address, args.num_processes, args.process_id)
-  train(config)
+def main(argv=None):
+  """The script: one `error: ...` line and exit status 1 on bad settings, data or writes;
+  128 + the signal number after a SIGTERM / SIGINT (with its checkpoint written)."""
+  with cli.reported():
+    args, config = experiment.parse_flags(__doc__.splitlines()[0], argv, extra_flags=add_flags)
+    parallel.initialize_distributed(args.coordinator_address, args.num_processes,
+                                    args.process_id)
+    train(config)
 
 
 if __name__ == '__main__':

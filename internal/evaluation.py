@@ -6,8 +6,8 @@ the latest checkpoint and train.py at the training times of Config.eval_at_train
 import csv
 import glob
 import json
+import math
 import os
-import sys
 import time
 
 import imageio.v3 as iio
@@ -21,7 +21,11 @@ from internal import image_metrics
 from internal import lpips
 from internal import parallel
 from internal import render_utils
+from internal import saved_config
 from internal import train_clock
+from internal.errors import ConfigError
+from internal.errors import DatasetError
+from internal.errors import EvaluationError
 
 # A pixel is a floater when its rendered depth is in front of the true surface by more than
 # this fraction of the ray's [near, far].
@@ -60,15 +64,16 @@ def eval_options(config):
 
 
 def make_lpips_fn(config):
-  """The LPIPS callable for `score` (None when disabled); bad options exit before rendering."""
+  """The LPIPS callable for `score` (None when disabled); bad options raise ConfigError before
+  rendering."""
   if config.ssim_window not in image_metrics.SSIM_WINDOWS:
-    sys.exit(f'error: Config.ssim_window = {config.ssim_window!r} is unknown; use one of '
-             f'{image_metrics.SSIM_WINDOWS}.')
+    raise ConfigError(f'Config.ssim_window = {config.ssim_window!r} is unknown; use one of '
+                      f'{image_metrics.SSIM_WINDOWS}.')
   if not config.compute_lpips:
     return None
   if config.lpips_input_range not in lpips.INPUT_RANGES:
-    sys.exit(f'error: Config.lpips_input_range = {config.lpips_input_range!r} is unknown; use one '
-             f'of {lpips.INPUT_RANGES}.')
+    raise ConfigError(f'Config.lpips_input_range = {config.lpips_input_range!r} is unknown; use '
+                      f'one of {lpips.INPUT_RANGES}.')
   return lpips.make_lpips_fn(config.lpips_input_range)
 
 
@@ -83,16 +88,21 @@ def load_pseudo_depths(path, views):
   folder = folders[-1] if folders else path
   meta = os.path.join(folder, 'metrics.json')
   if not os.path.isfile(meta):
-    sys.exit(f'error: Config.pseudo_depth_dir: no {meta}; run eval.py on the all-views run first.')
-  with open(meta) as f:
-    names = [m['name'] for m in json.load(f)['per_image']]
+    raise DatasetError(f'Config.pseudo_depth_dir: no {meta}; run eval.py on the all-views run '
+                       'first.')
+  try:
+    with open(meta) as f:
+      names = [m['name'] for m in json.load(f)['per_image']]
+  except (OSError, ValueError, KeyError, TypeError) as e:
+    raise DatasetError(f'{meta}: not a metrics file ({e}); re-run eval.py on the all-views '
+                       'run.') from None
   if names != list(views.names):
-    sys.exit(f'error: {meta} scores other test views than this run ({names[:3]}... vs '
-             f'{list(views.names)[:3]}...); evaluate both runs on the same split.')
+    raise DatasetError(f'{meta} scores other test views than this run ({names[:3]}... vs '
+                       f'{list(views.names)[:3]}...); evaluate both runs on the same split.')
   files = [os.path.join(folder, f'{i:03d}_depth.npy') for i in range(len(names))]
   missing = [f for f in files if not os.path.isfile(f)]
   if missing:
-    sys.exit(f'error: {missing[0]} is missing; re-run eval.py on the all-views run.')
+    raise DatasetError(f'{missing[0]} is missing; re-run eval.py on the all-views run.')
   return np.stack([np.load(f) for f in files])
 
 
@@ -145,11 +155,24 @@ def save_images(out, views, i, folder):
   np.save(stem + '_depth.npy', out['distance'].astype(np.float32))  # for pseudo-GT depth
 
 
+def _undefined(value):
+  return value is None or (isinstance(value, float) and math.isnan(value))
+
+
 def write_results(per_image, summary, folder, info=None, options=None):
-  """metrics.json ({run_info, options, mean, per_image}) and metrics.csv (per image, then mean)."""
-  with open(os.path.join(folder, 'metrics.json'), 'w') as f:
+  """metrics.json ({run_info, options, mean, per_image}) and metrics.csv (per image, then mean).
+
+  A metric a view does not define (NaN: depth errors of a view without true depth) is written as
+  null (JSON has no NaN); the JSON goes to a temporary file first, so a failed write keeps the
+  previous one.
+  """
+  per_image = [{k: None if isinstance(v, float) and not math.isfinite(v) else v
+                for k, v in m.items()} for m in per_image]
+  path = os.path.join(folder, 'metrics.json')
+  with open(path + '.tmp', 'w') as f:
     json.dump({'run_info': info, 'options': options, 'mean': summary, 'per_image': per_image}, f,
-              indent=2)
+              indent=2, allow_nan=False)
+  os.replace(path + '.tmp', path)
   keys = []
   for m in per_image:
     keys += [k for k in m if k != 'name' and k not in keys]
@@ -162,12 +185,25 @@ def write_results(per_image, summary, folder, info=None, options=None):
 
 
 def mean_metrics(per_image):
-  """Mean of every numeric metric over the images that have it (a view without true depth has
-  no depth metrics)."""
+  """Mean of every numeric metric over the images that define it (a view without true depth has
+  no depth metrics: None or NaN)."""
   keys = []
   for m in per_image:
-    keys += [k for k, v in m.items() if k != 'name' and v is not None and k not in keys]
-  return {k: float(np.mean([m[k] for m in per_image if m.get(k) is not None])) for k in keys}
+    keys += [k for k, v in m.items() if k != 'name' and not _undefined(v) and k not in keys]
+  return {k: float(np.mean([m[k] for m in per_image if not _undefined(m.get(k))])) for k in keys}
+
+
+# Rendered outputs that must be finite for the metrics to mean anything.
+CHECKED_OUTPUTS = ('rgb', 'acc', 'distance')
+
+
+def check_finite(out, name, step):
+  """Raises EvaluationError when a rendered output of test view `name` has NaN or inf."""
+  for key in CHECKED_OUTPUTS:
+    if key in out and not np.all(np.isfinite(out[key])):
+      raise EvaluationError(f'step {step} renders non-finite {key} for test view {name}; no '
+                            'metrics are written (check the run\'s checkpoints and the test '
+                            'cameras)')
 
 
 class Evaluator:
@@ -178,10 +214,10 @@ class Evaluator:
   the checkpoint (from train_clock.json) and the render time per image.
   """
 
-  def __init__(self, config, model, mesh=None, progress=True):
+  def __init__(self, config, model, mesh=None, progress=True, views=None):
     self.config = config
     self.lpips_fn = make_lpips_fn(config)
-    self.views = experiment.load_views(config, 'test')
+    self.views = experiment.load_views(config, 'test') if views is None else views
     self.pseudo_depths = (None if config.pseudo_depth_dir is None else
                           load_pseudo_depths(config.pseudo_depth_dir, self.views))
     near_fraction = None
@@ -218,6 +254,7 @@ class Evaluator:
                                         datasets.image_rays(views, i), config.render_chunk_size,
                                         progress=bar.update)
         render_seconds = time.perf_counter() - start
+        check_finite(out, views.names[i], step)
         metrics = score(out, views, i, self.lpips_fn, config.ssim_window, self.pseudo_depths)
         metrics['render_seconds'] = render_seconds
         per_image.append(metrics)
@@ -226,6 +263,10 @@ class Evaluator:
     summary.update(step=step, num_images=views.num_images)
     summary.update(cost_metrics(clock_record, step))
     summary['render_compile_seconds'] = self.render_compile_seconds
+    bad = [k for k, v in summary.items() if isinstance(v, float) and not math.isfinite(v)]
+    if bad:
+      raise EvaluationError(f'step {step}: mean {bad[0]} = {summary[bad[0]]} is not finite; no '
+                            'metrics are written')
     info, options = run_info(config, step), eval_options(config)
     for name in (folder, config.checkpoint_dir):  # The latest results also sit beside checkpoints.
       write_results(per_image, summary, name, info, options)
@@ -241,17 +282,25 @@ def cost_metrics(clock_record, step):
           'train_eval_seconds': record.get('eval_seconds')}
 
 
-def evaluate(config):
-  """Scores the latest checkpoint of config.checkpoint_dir on every test view; returns the mean
-  metrics."""
-  model = experiment.build_model(config)
-  evaluator = Evaluator(config, model)
-  state = experiment.restore_state(config, model, evaluator.views)
-  step = int(state.step)
+def evaluate(config, force=False):
+  """Scores the newest intact checkpoint of config.checkpoint_dir on every test view; returns the
+  mean metrics.
+
+  Checked before anything is rendered or written: the run folder exists (it is never created)
+  and, unless `force`, its saved config.gin names the same data (loader and scene).
+  """
+  experiment.validate(config)
+  checkpointer = experiment.open_checkpoints(config)
   try:
-    record = train_clock.record_for(config.checkpoint_dir, step)
-  except ValueError as e:
-    sys.exit(f'error: {e}')
+    if not force:
+      saved_config.check_same_data(config)
+    model = experiment.build_model(config)
+    evaluator = Evaluator(config, model)
+    state = experiment.restore_state(config, model, evaluator.views, checkpointer)
+  finally:
+    checkpointer.close()
+  step = int(state.step)
+  record = train_clock.record_for(config.checkpoint_dir, step)
   if record is None:
     print(f'note: {config.checkpoint_dir} has no train_clock.json record for step {step}; '
           'the metrics carry no training time.')

@@ -3,6 +3,7 @@
 Flags -> Config -> dataset views -> model -> TrainState (fresh or restored) -> jitted functions.
 """
 import argparse
+import dataclasses
 import os
 import sys
 
@@ -12,11 +13,15 @@ from internal import checkpoints
 from internal import configs
 from internal import datasets
 from internal import dtu
+from internal import errors
 from internal import llff
 from internal import models
 from internal import nerf_model
 from internal import random_poses
+from internal import saved_config
 from internal import train_utils
+from internal import validation
+from internal.errors import ConfigError
 from internal.synthetic import scenes as synthetic_scenes
 from internal.synthetic import writers as synthetic_writers
 
@@ -33,7 +38,7 @@ def _blender(config, split):
 
 def _dtu(config, split):
   if config.dtu_scan is None:
-    raise datasets.DatasetError('Config.dtu_scan is not set; bind it to a scan number such as 8.')
+    raise ConfigError('Config.dtu_scan is not set; bind it to a scan number such as 8.')
   return dtu.load_dtu(config.data_dir, split, config.dtu_scan, factor=config.factor,
                       num_train_views=config.num_train_views, train_ids=config.train_ids,
                       test_ids=config.test_ids, light=config.dtu_light,
@@ -50,11 +55,12 @@ def _llff(config, split):
 LOADERS = {'blender': _blender, 'dtu': _dtu, 'llff': _llff}
 
 
-def parse_flags(description, argv=None, extra_flags=None, require_checkpoint_dir=True):
-  """Parses --gin_configs / --gin_bindings (plus script flags) and loads the Config.
+def parse_flags(description, argv=None, extra_flags=None, require_checkpoint_dir=True,
+                require_data=True):
+  """Parses --gin_configs / --gin_bindings (plus script flags), loads and validates the Config.
 
-  Exits with one line naming the problem when the configuration is bad (or, when
-  `require_checkpoint_dir`, when Config.checkpoint_dir is unset).
+  Nothing is written or compiled here. Raises ConfigError naming the first bad setting (see
+  `validate`); argparse exits by itself on unknown flags.
   """
   parser = argparse.ArgumentParser(description=description)
   parser.add_argument('--gin_configs', nargs='+', action='extend', default=[],
@@ -64,43 +70,49 @@ def parse_flags(description, argv=None, extra_flags=None, require_checkpoint_dir
   if extra_flags:
     extra_flags(parser)
   args = parser.parse_args(argv)
-  try:
-    config = configs.load_config(args.gin_configs, args.gin_bindings)
-  except configs.ConfigError as e:
-    sys.exit(f'error: {e}')
-  if config.checkpoint_dir is None and require_checkpoint_dir:
-    sys.exit('error: Config.checkpoint_dir is not set; bind it in a gin file or with '
-             '--gin_bindings "Config.checkpoint_dir = \'DIR\'".')
+  config = configs.load_config(args.gin_configs, args.gin_bindings)
+  validate(config, require_checkpoint_dir, require_data)
   return args, config
 
 
-def load_run_config(run_dir, gin_bindings=()):
-  """The Config of a finished run: its saved `config.gin`, then `gin_bindings`, in `run_dir`.
+def validate(config, require_checkpoint_dir=True, require_data=True):
+  """Raises ConfigError for the first bad setting of the Config and of the configured model."""
+  if config.checkpoint_dir is None and require_checkpoint_dir:
+    raise ConfigError('Config.checkpoint_dir is not set; bind it in a gin file or with '
+                      '--gin_bindings "Config.checkpoint_dir = \'DIR\'".')
+  if config.checkpoint_dir is None:  # render.py --compare reads each run's own folder.
+    config = dataclasses.replace(config, checkpoint_dir='.')
+  validation.validate_config(config, LOADERS, MODELS, require_data)
+  validation.validate_model(build_model(config))
 
-  Config.checkpoint_dir becomes `run_dir`. Exits with one line when the file is missing or bad.
+
+def load_run_config(run_dir, gin_bindings=()):
+  """The validated Config of a finished run: its saved `config.gin`, then `gin_bindings`.
+
+  Config.checkpoint_dir becomes `run_dir`. Raises ConfigError when the file is missing or bad.
   """
   path = os.path.join(run_dir, 'config.gin')
   if not os.path.isfile(path):
-    sys.exit(f'error: {path} is missing; train.py writes it next to the checkpoints of a run.')
+    raise ConfigError(f'{path} is missing; train.py writes it next to the checkpoints of a run '
+                      '(check the folder name)')
   bindings = list(gin_bindings) + [f'Config.checkpoint_dir = {os.path.abspath(run_dir)!r}']
   try:
-    return configs.load_config([path], bindings)
-  except configs.ConfigError as e:
-    sys.exit(f'error: {path}: {e}')
+    config = configs.load_config([path], bindings)
+    validate(config)
+  except ConfigError as e:
+    raise ConfigError(f'{path}: {e}') from None
+  return config
 
 
 def load_views(config, split):
-  """Loads `split` of the configured dataset; a DatasetError exits with its one line."""
+  """Loads `split` of the configured dataset (DatasetError names the file and the fix)."""
   if config.dataset_loader not in LOADERS:
-    sys.exit(f'error: Config.dataset_loader = {config.dataset_loader!r} is unknown; use one of '
-             f'{sorted(LOADERS)}.')
+    raise ConfigError(f'Config.dataset_loader = {config.dataset_loader!r} is unknown; use one of '
+                      f'{sorted(LOADERS)}.')
   if config.data_dir is None:
-    sys.exit('error: Config.data_dir is not set; bind it to a scene folder.')
+    raise ConfigError('Config.data_dir is not set; bind it to a scene folder.')
   ensure_synthetic_scene(config)
-  try:
-    return LOADERS[config.dataset_loader](config, split)
-  except datasets.DatasetError as e:
-    sys.exit(f'error: {e}')
+  return LOADERS[config.dataset_loader](config, split)
 
 
 def ensure_synthetic_scene(config):
@@ -131,7 +143,7 @@ def build_model(config=None):
   """The gin-configured model of Config.model (MipNerfModel when no config is given)."""
   name = 'mipnerf' if config is None else config.model
   if name not in MODELS:
-    sys.exit(f'error: Config.model = {name!r} is unknown; use one of {sorted(MODELS)}.')
+    raise ConfigError(f'Config.model = {name!r} is unknown; use one of {sorted(MODELS)}.')
   return MODELS[name]()
 
 
@@ -144,7 +156,7 @@ def patch_setup(config, train_views):
     pool = random_poses.pose_pool(config.dataset_loader, train_views,
                                   config.random_pose_pool_size, config.seed)
   except ValueError as e:
-    sys.exit(f'error: {e}')
+    raise ConfigError(errors.one_line(e)) from None
   return random_poses.PatchCamera.from_views(train_views), pool
 
 
@@ -160,12 +172,58 @@ def fresh_state(model, config, views):
   return create(example_rays(views))
 
 
-def restore_state(config, model, views, require=True):
-  """The latest checkpoint of config.checkpoint_dir; exits (or returns None) when there is none."""
-  checkpointer = checkpoints.Checkpointer(config.checkpoint_dir, config.max_checkpoints)
-  state = checkpointer.restore_latest(fresh_state(model, config, views))
-  checkpointer.close()
-  if state is None and require:
-    sys.exit(f'error: no checkpoint in {os.path.join(config.checkpoint_dir, "checkpoints")}; '
-             'train first with train.py and the same --gin_configs.')
+def warn(message):
+  """A warning line on stderr (what the scripts print besides their results)."""
+  print(f'warning: {message}', file=sys.stderr, flush=True)
+
+
+def restore_latest(checkpointer, template, config, quarantine=False):
+  """The newest intact checkpoint of `checkpointer` in the structure of `template`, or None.
+
+  Each damaged checkpoint newer than it gets a warning line (and with `quarantine`, train.py's
+  case, is moved to <checkpoint_dir>/damaged_checkpoints/). A checkpoint of another model shape
+  raises ConfigError naming the settings that differ from the run's saved config.gin.
+  """
+  def report(state):
+    using = 'none' if state is None else f'step {int(state.step)}'
+    for step, problem in checkpointer.damaged:
+      moved = f'; moved to {checkpointer.quarantine(step)}' if quarantine and state else ''
+      warn(f'checkpoint {checkpointer.step_dir(step)} is damaged ({problem}){moved}; using '
+           f'{using} instead')
+  try:
+    state = checkpointer.restore_latest(template)
+  except errors.CheckpointMismatchError as e:
+    found = saved_config.model_differences(config.checkpoint_dir)
+    if not found:
+      raise
+    raise ConfigError(f'{checkpointer.step_dir(e.step)} was trained with another model: '
+                      f'{saved_config.describe_differences(found, config.checkpoint_dir)}; bind '
+                      'the saved values or use another Config.checkpoint_dir') from None
+  except errors.CheckpointError:
+    report(None)
+    raise
+  report(state)
+  return state
+
+
+def open_checkpoints(config):
+  """The run's checkpoints, read-only: a missing folder raises CheckpointError (and is not made)."""
+  return checkpoints.Checkpointer(config.checkpoint_dir, config.max_checkpoints, read_only=True)
+
+
+def restore_state(config, model, views, checkpointer=None):
+  """The newest intact checkpoint of config.checkpoint_dir, read-only (eval.py, render.py).
+
+  Raises CheckpointError when the folder or any intact checkpoint is missing (nothing is created).
+  """
+  own = checkpointer is None
+  checkpointer = open_checkpoints(config) if own else checkpointer
+  try:
+    state = restore_latest(checkpointer, fresh_state(model, config, views), config)
+  finally:
+    if own:
+      checkpointer.close()
+  if state is None:
+    raise errors.CheckpointError(f'no checkpoint in {checkpointer.directory}; train first with '
+                                 'train.py and the same --gin_configs')
   return state

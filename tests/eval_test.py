@@ -1,13 +1,15 @@
 """eval.py's scoring and bookkeeping (no rendering): object metrics, run_info, options."""
 import dataclasses
 import json
+import os
 import types
 
 import numpy as np
 import pytest
 
-from internal import evaluation
 from internal import configs
+from internal import errors
+from internal import evaluation
 
 
 def fake_views(masks):
@@ -54,12 +56,12 @@ def test_run_info_and_options_are_json_ready():
   json.dumps({'run_info': info, 'options': options})
 
 
-def test_bad_metric_options_exit_before_rendering():
+def test_bad_metric_options_raise_before_rendering():
   config = dataclasses.replace(configs.Config(), ssim_window='box')
-  with pytest.raises(SystemExit, match='ssim_window'):
+  with pytest.raises(configs.ConfigError, match='ssim_window'):
     evaluation.make_lpips_fn(config)
   config = dataclasses.replace(configs.Config(), lpips_input_range='unit')
-  with pytest.raises(SystemExit, match='lpips_input_range'):
+  with pytest.raises(configs.ConfigError, match='lpips_input_range'):
     evaluation.make_lpips_fn(config)
   config = dataclasses.replace(configs.Config(), compute_lpips=False, lpips_input_range='unit')
   assert evaluation.make_lpips_fn(config) is None  # not checked when LPIPS is off
@@ -89,3 +91,23 @@ def test_cost_metrics_state_the_checkpoints_training_time():
   assert evaluation.cost_metrics(record, 40) == {
       'train_steps': 40, 'train_seconds': 12.5, 'compile_seconds': 3.0, 'train_eval_seconds': 1.0}
   assert evaluation.cost_metrics(None, 40)['train_seconds'] is None
+
+
+def test_non_finite_renders_are_refused_before_any_metric_is_written():
+  out = {'rgb': np.zeros((2, 2, 3)), 'acc': np.ones((2, 2)), 'distance': np.ones((2, 2))}
+  evaluation.check_finite(out, 'r_0', 7)
+  out['rgb'][1, 1, 2] = np.nan
+  with pytest.raises(errors.EvaluationError, match='step 7 renders non-finite rgb for test view '
+                                                   'r_0'):
+    evaluation.check_finite(out, 'r_0', 7)
+
+
+def test_undefined_metrics_are_skipped_in_means_and_written_as_null(tmp_path):
+  per_image = [{'name': 'a', 'psnr': 10.0, 'depth_mae': float('nan')},
+               {'name': 'b', 'psnr': 20.0, 'depth_mae': 2.0}]
+  summary = evaluation.mean_metrics(per_image)
+  assert summary == {'psnr': 15.0, 'depth_mae': 2.0}
+  evaluation.write_results(per_image, summary, str(tmp_path))
+  text = (tmp_path / 'metrics.json').read_text()
+  assert 'NaN' not in text and json.loads(text)['per_image'][0]['depth_mae'] is None
+  assert sorted(os.listdir(tmp_path)) == ['metrics.csv', 'metrics.json']  # no temporary file
