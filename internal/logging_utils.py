@@ -1,4 +1,5 @@
 """TensorBoard event files (tensorboardX: no TensorFlow needed) and the saved resolved config."""
+import logging
 import os
 import struct
 
@@ -6,6 +7,10 @@ import gin
 import numpy as np
 import tensorboardX
 from tensorboardX.proto import event_pb2
+
+# A diverging run logs NaN losses (kept: TensorBoard shows them); tensorboardX would add a warning
+# line per value, burying the one line train.py ends with.
+logging.getLogger('tensorboardX.x2num').setLevel(logging.ERROR)
 
 
 def save_gin_config(checkpoint_dir, name='config.gin'):

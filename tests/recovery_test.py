@@ -61,12 +61,13 @@ def test_eval_and_render_read_the_newest_intact_checkpoint_and_change_nothing(
   assert sorted(os.listdir(os.path.join(damaged, 'checkpoints'))) == ['2', '4']  # read-only
 
 
-def test_a_diverging_learning_rate_stops_training_without_a_checkpoint(scene, tmp_path):
+def test_a_diverging_learning_rate_stops_training_without_a_checkpoint(scene, tmp_path, caplog):
   run_dir = str(tmp_path / 'run')
   message = fails(train, argv(scene, run_dir, 'Config.lr_init = 1e30', 'Config.max_steps = 20',
                               'Config.checkpoint_every = 100',
                               'Config.max_consecutive_skipped_updates = 3'))
   assert 'the last 3 updates were all skipped' in message and '1e+30' in message, message
+  assert not caplog.records  # NaN losses are logged without a warning line each
   assert 'newest checkpoint: none' in message
   assert not os.listdir(os.path.join(run_dir, 'checkpoints'))
   assert not os.path.exists(os.path.join(run_dir, 'train_clock.json'))
