@@ -142,7 +142,7 @@ def _train_loop(config, model, mesh, local_batch, train_views, test_views, state
                                jax.device_get(state.skipped_updates))
 
   def check_skips(step):
-    guard.check(state, step, checkpointer.latest_step(), config.lr_init)
+    guard.check(state, step, checkpointer.latest_step, config.lr_init)
 
   def write_clock(step, seconds):
     if jax.process_index() == 0:

@@ -31,11 +31,13 @@ class SkipGuard:
     self._step, self._total, self._run = step, total, run
     return run
 
-  def check(self, state, step, newest_checkpoint=None, lr_init=None):
-    """Raises TrainingError once `limit` updates in a row were skipped."""
+  def check(self, state, step, newest_checkpoint=lambda: None, lr_init=None):
+    """Raises TrainingError once `limit` updates in a row were skipped (`newest_checkpoint`: a
+    callable giving the step it names, asked only then)."""
     run = self.consecutive(state, step)
     if run >= self.limit:
-      kept = 'none' if newest_checkpoint is None else f'step {newest_checkpoint}'
+      newest = newest_checkpoint()
+      kept = 'none' if newest is None else f'step {newest}'
       raise TrainingError(
           f'stopped at step {step}: the last {run} updates were all skipped as non-finite '
           f'(Config.max_consecutive_skipped_updates = {self.limit}); the cameras or the learning '

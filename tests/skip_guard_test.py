@@ -22,7 +22,7 @@ def test_without_the_counter_only_windows_of_all_skips_count():
   assert guard.consecutive(fake(8), 10) == 5  # the same step again changes nothing
   assert guard.consecutive(fake(12), 14) == 9
   with pytest.raises(errors.TrainingError) as info:
-    guard.check(fake(13), 15, newest_checkpoint=4, lr_init=1e39)
+    guard.check(fake(13), 15, newest_checkpoint=lambda: 4, lr_init=1e39)
   message = str(info.value)
   assert 'stopped at step 15: the last 10 updates' in message and '1e+39' in message
   assert 'Config.max_consecutive_skipped_updates = 10' in message and 'step 4' in message
