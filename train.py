@@ -138,8 +138,7 @@ def _train_loop(config, model, mesh, local_batch, train_views, test_views, state
   render_fn = None
   if config.visualize_every:  # The evaluator's render function when there is one: one compile.
     render_fn = evaluator.render_fn if evaluator else render_utils.make_render_fn(model, config)
-  guard = skip_guard.SkipGuard(config.max_consecutive_skipped_updates, start,
-                               jax.device_get(state.skipped_updates))
+  guard = skip_guard.SkipGuard(config.max_consecutive_skipped_updates)
 
   def check_skips(step):
     guard.check(state, step, checkpointer.latest_step, config.lr_init)

@@ -19,6 +19,7 @@ gin.external_configurable(jax.nn.softplus, module='jax.nn')
 gin.external_configurable(jax.nn.relu, module='jax.nn')
 
 MATMUL_DTYPES = {'float32': jnp.float32, 'bfloat16': jnp.bfloat16}
+DENSITY_NOISE_SCOPES = ('level', 'sample')
 
 
 def _bf16_operands_product():
@@ -204,8 +205,8 @@ class MipNerfModel(EncodingBandsMixin, nn.Module):
       return jax.random.normal(key, shape)
     if self.density_noise_scope == 'level':
       return jnp.broadcast_to(jax.random.normal(key, ()), shape)
-    raise ValueError(f"MipNerfModel.density_noise_scope must be 'level' or 'sample', got "
-                     f'{self.density_noise_scope!r}.')
+    raise ValueError(f'MipNerfModel.density_noise_scope must be one of {DENSITY_NOISE_SCOPES}, '
+                     f'got {self.density_noise_scope!r}.')
 
   def _encode_points(self, means, covs, point_mask):
     enc = encoding.integrated_pos_enc(means, covs, self.min_deg_point, self.max_deg_point,

@@ -17,6 +17,7 @@ from internal import dtu
 from internal import encoding
 from internal import freq_reg
 from internal import image_metrics
+from internal import losses
 from internal import lpips
 from internal import models
 from internal import nerf_model
@@ -192,6 +193,7 @@ def validate_config(config, loaders, model_names, require_data=True):
   for field in ('grad_max_val', 'grad_max_norm', 'coarse_loss_mult', 'occ_reg_mult',
                 'distortion_mult', 'depth_tv_mult'):
     c.at_least(field, 0.0)
+  c.one_of('color_loss_reduction', losses.COLOR_REDUCTIONS)
   if config.freq_reg:
     c.one_of('freq_reg_mode', freq_reg.MODES)
     if (config.freq_reg_end_ratio is None) == (config.freq_reg_end_steps is None):
@@ -206,12 +208,15 @@ def validate_config(config, loaders, model_names, require_data=True):
   c.at_least('occ_wb_range', 0)
   c.positive('depth_tv_mult_final', optional=True)
   c.at_least('depth_tv_anneal_steps', 0)
+  c.one_of('depth_tv_type', losses.TV_KINDS)
+  c.at_least('depth_tv_acc_weight', 0.0, optional=True)
   if config.depth_tv_mult > 0:
     c.at_least('patch_size', 1)
     c.at_least('patch_batch_size', 1)
     c.at_least('random_pose_pool_size', 1)
   c.at_least('anneal_near_far_steps', 0)
   c.within('anneal_near_far_fraction', 0, 1, low_open=True)
+  c.within('anneal_near_far_mid', 0, 1)
   if config.eval_at_train_seconds is not None and (
       not config.eval_at_train_seconds or min(config.eval_at_train_seconds) <= 0):
     c.fail('eval_at_train_seconds', 'list training times in seconds > 0 (or None)')
@@ -239,6 +244,7 @@ def validate_mlp(mlp, name='MLP'):
   c.at_least('skip_layer', 1)
   c.at_least('num_rgb_channels', 1)
   c.one_of('matmul_dtype', models.MATMUL_DTYPES)
+  c.one_of('kernel_init', models.KERNEL_INITS)
 
 
 def validate_model(model):
@@ -251,6 +257,7 @@ def validate_model(model):
     c.at_least('num_samples', 1)
     c.one_of('ray_shape', RAY_SHAPES)
     c.at_least('resample_padding', 0.0)
+    c.one_of('density_noise_scope', models.DENSITY_NOISE_SCOPES)
   if isinstance(model, nerf_model.NerfModel):
     c.at_least('num_coarse_samples', 1)
     c.at_least('num_fine_samples', 0)

@@ -27,7 +27,8 @@ def state(step, width=4, scale=1.0):
                                   'bias': jnp.arange(width, dtype=jnp.float32) + step}}}
   return train_utils.TrainState(step=jnp.asarray(step, jnp.int32), params=params,
                                 opt_state=optax.scale_by_adam().init(params),
-                                skipped_updates=jnp.zeros((), jnp.int32))
+                                skipped_updates=jnp.zeros((), jnp.int32),
+                                consecutive_skips=jnp.zeros((), jnp.int32))
 
 
 @pytest.fixture
@@ -130,21 +131,21 @@ def test_another_shape_is_a_mismatch_not_damage(run):
 
 
 @flax.struct.dataclass
-class GrownState:
-  """A TrainState that gained a counter after the checkpoints were written."""
+class OldState:
+  """A TrainState as written before it gained the consecutive_skips counter."""
   step: jnp.ndarray
   params: dict
   opt_state: tuple
   skipped_updates: jnp.ndarray
-  consecutive_skips: jnp.ndarray
 
 
-def test_a_counter_added_later_keeps_its_fresh_value(run):
-  old = state(0)
-  template = GrownState(old.step, old.params, old.opt_state, old.skipped_updates,
-                        jnp.asarray(0, jnp.int32))
-  restored = checkpoints.Checkpointer(run, read_only=True).restore_latest(template)
-  assert isinstance(restored, GrownState)
+def test_a_counter_added_later_keeps_its_fresh_value(tmp_path):
+  run = str(tmp_path / 'old_run')
+  written = state(10)
+  with checkpoints.Checkpointer(run) as c:
+    c.save(OldState(written.step, written.params, written.opt_state, written.skipped_updates))
+  restored = checkpoints.Checkpointer(run, read_only=True).restore_latest(state(0))
+  assert isinstance(restored, train_utils.TrainState)
   assert int(restored.step) == 10 and int(restored.consecutive_skips) == 0
 
 
