@@ -82,18 +82,29 @@ def make_scene(scene_dir):
   writers.write_scene(scenes.get_scene('table'), scene_dir, 400, fmt='dtu', scan=8)
 
 
+def _final_metrics(run_dir):
+  """The mean metrics of the run's evaluation at its last step, or None before there is one."""
+  path = os.path.join(run_dir, 'metrics.json')
+  if not os.path.isfile(path):
+    return None
+  with open(path) as f:
+    metrics = json.load(f)
+  done = metrics['run_info']['step'] == metrics['run_info']['max_steps']
+  return metrics['mean'] if done else None
+
+
 def run_one(method, seed, scene_dir, out):
   """Trains and evaluates one run (train.py resumes an interrupted one); returns its row."""
   run_dir = os.path.join(out, f'{method}_seed{seed}')
   os.makedirs(run_dir, exist_ok=True)
   train_cmd, eval_cmd = commands(method, scene_dir, run_dir, seed)
-  with open(os.path.join(run_dir, 'log.txt'), 'a') as log:
-    for cmd in (train_cmd, eval_cmd):
-      log.write(' '.join(cmd) + '\n')
-      log.flush()
-      subprocess.run(cmd, check=True, stdout=log, stderr=subprocess.STDOUT, cwd=ROOT)
-  with open(os.path.join(run_dir, 'metrics.json')) as f:
-    summary = json.load(f)['summary']
+  if _final_metrics(run_dir) is None:
+    with open(os.path.join(run_dir, 'log.txt'), 'a') as log:
+      for cmd in (train_cmd, eval_cmd):
+        log.write(' '.join(cmd) + '\n')
+        log.flush()
+        subprocess.run(cmd, check=True, stdout=log, stderr=subprocess.STDOUT, cwd=ROOT)
+  summary = _final_metrics(run_dir)
   row = {'run': f'{method}_seed{seed}', 'code': 'ours', 'method': method, 'seed': seed}
   row.update({k: summary[k] for k in FIELDS})
   row['train_seconds'] = summary.get('train_seconds')

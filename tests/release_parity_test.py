@@ -97,3 +97,14 @@ def test_release_differences_doc_names_only_real_settings():
   assert len(bindings) >= 5
   for binding in bindings:
     assert binding.split('.')[1] in doc, binding
+
+
+def test_a_run_counts_as_done_only_with_metrics_of_its_last_step(tmp_path):
+  import json
+  assert release_parity._final_metrics(str(tmp_path)) is None
+  metrics = {'run_info': {'step': 1000, 'max_steps': 1500}, 'mean': {'psnr': 12.0}}
+  (tmp_path / 'metrics.json').write_text(json.dumps(metrics))
+  assert release_parity._final_metrics(str(tmp_path)) is None  # a timed evaluation mid-run
+  metrics['run_info']['step'] = 1500
+  (tmp_path / 'metrics.json').write_text(json.dumps(metrics))
+  assert release_parity._final_metrics(str(tmp_path)) == {'psnr': 12.0}
