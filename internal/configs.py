@@ -5,6 +5,7 @@ from typing import Optional, Tuple
 
 import gin
 
+from internal import gin_setup
 from internal import models  # noqa: F401  (registers the model configurables before parsing)
 from internal import nerf_model  # noqa: F401  (registers NerfModel before parsing)
 from internal import render_config  # noqa: F401  (registers RenderConfig)
@@ -148,6 +149,7 @@ def load_config(gin_configs=(), gin_bindings=()):
   gin.clear_config()
   _add_search_path_once()
   try:
+    gin_setup.prepare(gin_configs, [CONFIG_DIR])  # quiet include lookups; missing include: 1 line
     gin.parse_config_files_and_bindings(list(gin_configs), list(gin_bindings),
                                         skip_unknown=False)
   except (ValueError, KeyError, SyntaxError, ImportError, TypeError) as e:

@@ -1,0 +1,108 @@
+"""Tests of internal/gin_setup.py: paper configs load without gin's false 'Path not found' lines,
+and an include of a missing file is still a one-line error."""
+import logging
+import os
+import subprocess
+import sys
+
+import pytest
+
+from internal import configs
+from internal import gin_setup
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+
+def _gin_lookup_errors(caplog):
+  return [r for r in caplog.records if r.getMessage().startswith('Path not found')]
+
+
+def test_paper_config_loads_without_path_not_found(caplog):
+  caplog.set_level(logging.DEBUG)
+  config = configs.load_config([os.path.join(configs.CONFIG_DIR, 'dtu_3_freenerf.gin')])
+  assert config.max_steps == 43945  # the includes were found
+  assert _gin_lookup_errors(caplog) == []
+
+
+def test_without_the_filter_gin_logs_the_lookups(caplog):
+  """The premise: gin itself logs the failed working-directory lookup (so the test above can
+  fail)."""
+  root = logging.getLogger()
+  installed = [f for f in root.filters if isinstance(f, gin_setup.IncludeLookupFilter)]
+  for f in installed:
+    root.removeFilter(f)
+  try:
+    caplog.set_level(logging.DEBUG)
+    import gin
+    gin.clear_config()
+    gin.parse_config_files_and_bindings(
+        [os.path.join(configs.CONFIG_DIR, 'dtu_3_freenerf.gin')], [], skip_unknown=False)
+    assert [r.getMessage() for r in _gin_lookup_errors(caplog)] == [
+        'Path not found: dtu.gin', 'Path not found: freenerf.gin']
+  finally:
+    for f in installed:
+      root.addFilter(f)
+
+
+def test_filter_keeps_records_of_files_found_nowhere(tmp_path):
+  (tmp_path / 'here.gin').write_text('')
+  keep = gin_setup.IncludeLookupFilter([str(tmp_path)])
+
+  def record(name, msg='Path not found: %s', module_path='/x/gin/resource_reader.py'):
+    return logging.LogRecord('root', logging.ERROR, module_path, 1, msg, (name,), None)
+
+  assert not keep.filter(record('here.gin'))  # gin will find it in tmp_path
+  assert keep.filter(record('missing.gin'))
+  assert keep.filter(record('here.gin', module_path='/x/other.py'))  # not gin's lookup
+  assert keep.filter(record('here.gin', msg='something else %s'))
+
+
+def test_installing_twice_adds_one_filter():
+  logger = logging.getLogger('gin_setup_test')
+  first = gin_setup.install_log_filter(['/a'], logger)
+  assert gin_setup.install_log_filter(['/a'], logger) is first
+  assert len(logger.filters) == 1
+  logger.removeFilter(first)
+
+
+def test_missing_include_is_one_line_naming_both_files(tmp_path, caplog):
+  path = tmp_path / 'mine.gin'
+  path.write_text("# comment include 'not_this.gin'\ninclude 'dtu.gin'\ninclude 'nope.gin'\n")
+  with pytest.raises(configs.ConfigError) as error:
+    configs.load_config([str(path)])
+  message = str(error.value)
+  assert '\n' not in message
+  assert str(path) in message and "include 'nope.gin'" in message
+  assert 'not_this' not in message
+
+
+def test_nested_missing_include_names_the_including_file(tmp_path):
+  (tmp_path / 'inner.gin').write_text("include 'gone.gin'\n")
+  outer = tmp_path / 'outer.gin'
+  outer.write_text(f"include '{tmp_path / 'inner.gin'}'\n")
+  with pytest.raises(gin_setup.MissingIncludeError, match="inner.gin: include 'gone.gin'"):
+    gin_setup.check_includes([str(outer)], [configs.CONFIG_DIR])
+
+
+def test_include_cycle_terminates(tmp_path):
+  a, b = tmp_path / 'a.gin', tmp_path / 'b.gin'
+  a.write_text(f"include '{b}'\n")
+  b.write_text(f"include '{a}'\n")
+  gin_setup.check_includes([str(a)], [])
+
+
+def test_train_script_prints_no_lookup_errors_and_one_line_for_a_missing_include(tmp_path):
+  bad = tmp_path / 'bad.gin'
+  bad.write_text("include 'dtu.gin'\ninclude 'nope.gin'\n")
+  code = ('import sys; from internal import experiment; '
+          'experiment.parse_flags("x", sys.argv[1:], require_checkpoint_dir=False); '
+          'print("loaded")')
+  ok = subprocess.run([sys.executable, '-c', code, '--gin_configs', 'configs/dtu_3_freenerf.gin'],
+                      cwd=ROOT, capture_output=True, text=True, timeout=120)
+  assert ok.returncode == 0 and 'loaded' in ok.stdout, ok.stderr
+  assert 'Path not found' not in ok.stderr
+  failed = subprocess.run([sys.executable, '-c', code, '--gin_configs', str(bad)], cwd=ROOT,
+                          capture_output=True, text=True, timeout=120)
+  assert failed.returncode != 0
+  lines = [line for line in failed.stderr.splitlines() if line.strip()]
+  assert len(lines) == 1 and lines[0].startswith('error: ') and 'nope.gin' in lines[0], lines
