@@ -1,0 +1,48 @@
+"""Checks a data folder against the layout the loaders read (docs/data.md) and prints what is
+present, what is missing and which of the paper's tables can run, in one screen.
+
+    python -m scripts.check_data --dataset dtu data/dtu            # Rectified/ Calibration/ idrmasks/
+    python -m scripts.check_data --dataset llff data/nerf_llff_data
+    python -m scripts.check_data --dataset blender data/nerf_synthetic
+
+Exit status 0 when every table can run on every scene checked, 1 otherwise.
+"""
+import argparse
+import os
+import sys
+
+from internal import data_check
+from internal import datasets
+
+
+def parse_args(argv):
+  parser = argparse.ArgumentParser(prog='python -m scripts.check_data', description=__doc__,
+                                   formatter_class=argparse.RawDescriptionHelpFormatter)
+  parser.add_argument('data_dir', help='the dataset root (or one LLFF / Blender scene folder)')
+  parser.add_argument('--dataset', required=True, choices=data_check.DATASETS,
+                      help='which layout to check')
+  parser.add_argument('--scenes', nargs='+', default=None,
+                      help='scenes to check (default: the paper\'s; DTU: 8 or scan8)')
+  parser.add_argument('--mask_dir', default=None,
+                      help='DTU: the object mask folder (default DATA_DIR/idrmasks)')
+  parser.add_argument('--factor', type=int, default=None,
+                      help='image downsampling factor (default: the paper configs\': DTU 4, '
+                      'LLFF 8, Blender 2)')
+  return parser.parse_args(argv)
+
+
+def main(argv=None):
+  args = parse_args(sys.argv[1:] if argv is None else argv)
+  if not os.path.isdir(args.data_dir):
+    sys.exit(f'error: {args.data_dir} is not a folder; pass the dataset root (docs/data.md)')
+  try:
+    report = data_check.check(args.dataset, args.data_dir, args.scenes, args.mask_dir,
+                              args.factor)
+  except datasets.DatasetError as e:
+    sys.exit(f'error: {e}')
+  print(data_check.format_report(report))
+  return 0 if report.complete else 1
+
+
+if __name__ == '__main__':
+  sys.exit(main())
