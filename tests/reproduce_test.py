@@ -1,0 +1,196 @@
+"""Tests of scripts/reproduce.py and scripts/run_status.py without training: the plan and its
+bindings, dry runs, the status of run folders, and the scheduler on stand-in commands."""
+import json
+import os
+import socket
+import sys
+import threading
+
+import pytest
+
+from internal import logging_utils
+from scripts import reproduce
+from scripts import run_status
+
+
+def args(*extra):
+  return reproduce.parse_args(['--out', '/o', '--data_dir', '/d'] + list(extra))
+
+
+def test_dtu_plan_order_names_and_bindings():
+  runs = reproduce.plan(args('--dataset', 'dtu', '--views', '3', '6', '--methods', 'freenerf',
+                             'mipnerf', '--scenes', '8', 'scan21', '--gin_bindings',
+                             'Config.max_steps = 2'))
+  assert [r.name for r in runs] == ['scan8_3_freenerf', 'scan21_3_freenerf', 'scan8_3_mipnerf',
+                                    'scan21_3_mipnerf', 'scan8_6_freenerf', 'scan21_6_freenerf',
+                                    'scan8_6_mipnerf', 'scan21_6_mipnerf']
+  run = runs[1]
+  assert run.config == os.path.join(reproduce.CONFIG_DIR, 'dtu_3_freenerf.gin')
+  assert run.run_dir == '/o/scan21_3_freenerf'
+  train = run.train_cmd[run.train_cmd.index('--gin_bindings') + 1:]
+  assert train == ('Config.data_dir = "/d/Rectified"', 'Config.dtu_scan = 21',
+                   'Config.checkpoint_dir = "/o/scan21_3_freenerf"', 'Config.max_steps = 2')
+  evaluate = run.eval_cmd[run.eval_cmd.index('--gin_bindings') + 1:]
+  assert evaluate[3] == 'Config.dtu_mask_dir = "/d/idrmasks"'  # masks: eval only
+  assert evaluate[-1] == 'Config.max_steps = 2'  # the user's bindings come last
+  assert run.train_cmd[1].endswith('train.py') and run.eval_cmd[1].endswith('eval.py')
+
+
+def test_default_tables_and_scene_folders():
+  dtu = reproduce.plan(args('--dataset', 'dtu', '--mask_dir', '/m'))
+  assert len(dtu) == 15 * 3 * 3 and dtu[0].name == 'scan8_3_freenerf'
+  assert 'Config.dtu_mask_dir = "/m"' in dtu[0].eval_cmd
+  llff = reproduce.plan(args('--dataset', 'llff'))
+  assert len(llff) == 8 * 3 * 3 and 'Config.data_dir = "/d/fern"' in llff[0].train_cmd
+  assert not any('dtu_mask_dir' in b for b in llff[0].eval_cmd)
+  blender = reproduce.plan(args('--dataset', 'blender', '--scenes', 'spheres'))
+  assert [r.name for r in blender] == ['spheres_8_freenerf', 'spheres_8_mipnerf']
+  no_masks = reproduce.plan(args('--dataset', 'dtu', '--scenes', '8', '--no_masks'))
+  assert not any('dtu_mask_dir' in b for b in no_masks[0].eval_cmd)
+
+
+def test_missing_config_and_bad_scan_are_errors(tmp_path):
+  with pytest.raises(SystemExit, match=r'error: configs/blender_3_freenerf.gin does not exist; '
+                     r'blender has 8_freenerf, 8_freenerf_nerf, 8_mipnerf, 8_nerf'):
+    reproduce.main(['--dataset', 'blender', '--views', '3', '--data_dir', str(tmp_path),
+                    '--out', str(tmp_path), '--dry_run'])
+  with pytest.raises(SystemExit, match='error: DTU scene .x8.: pass a scan number'):
+    reproduce.main(['--dataset', 'dtu', '--scenes', 'x8', '--data_dir', str(tmp_path),
+                    '--out', str(tmp_path), '--dry_run'])
+  with pytest.raises(SystemExit, match='mask folder missing; pass --mask_dir'):
+    reproduce.main(['--dataset', 'dtu', '--scenes', '8', '--data_dir', str(tmp_path),
+                    '--out', str(tmp_path / 'out')])
+  with pytest.raises(SystemExit, match='has no reproduce.json'):
+    reproduce.main(['--out', str(tmp_path), '--status'])
+
+
+def _metrics(run_dir, step, max_steps, psnr):
+  os.makedirs(run_dir, exist_ok=True)
+  with open(os.path.join(run_dir, 'metrics.json'), 'w') as f:
+    json.dump({'run_info': {'step': step, 'max_steps': max_steps}, 'mean': {'psnr': psnr}}, f)
+
+
+def _log(run_dir, steps):
+  logger = logging_utils.SummaryLogger(run_dir)
+  for step, (psnr, rate) in steps.items():
+    logger.scalars(step, {'psnr_level1': psnr, 'seconds_per_step': rate}, prefix='train/')
+  logger.close()
+
+
+def _marker(run_dir, name, record):
+  os.makedirs(run_dir, exist_ok=True)
+  with open(os.path.join(run_dir, name), 'w') as f:
+    json.dump(record, f)
+
+
+def test_run_states(tmp_path):
+  root = str(tmp_path)
+  done = os.path.join(root, 'done')
+  _metrics(done, 100, 100, 21.5)
+  timed = os.path.join(root, 'timed')  # a timed evaluation mid-run is not the end
+  _metrics(timed, 40, 100, 15.0)
+  running = os.path.join(root, 'running')
+  _log(running, {10: (12.0, 0.5), 20: (14.0, 0.25)})
+  _marker(running, run_status.RUNNING, {'pid': os.getpid(), 'host': socket.gethostname(),
+                                        'gpu': 1, 'stage': 'train'})
+  stale = os.path.join(root, 'stale')
+  os.makedirs(os.path.join(stale, 'checkpoints', '30'))
+  os.makedirs(os.path.join(stale, 'checkpoints', '40.orbax-checkpoint-tmp-1'))
+  _marker(stale, run_status.RUNNING, {'pid': 2 ** 22 + 12345, 'host': socket.gethostname()})
+  failed = os.path.join(root, 'failed')
+  _marker(failed, run_status.FAILED, {'stage': 'eval', 'returncode': 1, 'message': 'error: x'})
+
+  states = {name: run_status.read_state(os.path.join(root, name), 100)
+            for name in ('done', 'timed', 'running', 'stale', 'failed', 'never')}
+  assert states['done'].status == 'done' and states['done'].psnr == 21.5
+  assert states['timed'].status == 'waiting' and states['timed'].psnr_source == 'test'
+  assert states['running'].status == 'running' and states['running'].note == 'train on GPU 1'
+  assert (states['running'].step, states['running'].psnr) == (20, 14.0)
+  assert states['running'].eta_seconds() == 80 * 0.25
+  assert states['stale'].status == 'waiting' and states['stale'].step == 30
+  assert 'interrupted' in states['stale'].note
+  assert states['failed'].status == 'failed' and states['failed'].note == 'eval exit 1: error: x'
+  assert states['never'] == run_status.RunState('waiting', 0, 100, None, None, None)
+
+  rows = [(name, state, 'a' if name != 'failed' else 'b') for name, state in states.items()]
+  table = run_status.status_table(rows, workers=2)
+  lines = table.splitlines()
+  assert lines[0].split() == ['run', 'status', 'step', 'PSNR', 'ETA', 'note']
+  running_line = next(l for l in lines if l.startswith('running'))
+  assert '20/100' in running_line and '14.00 (train)' in running_line and '20s' in running_line
+  never_line = next(l for l in lines if l.startswith('never'))
+  assert '~25s' in never_line  # estimated from the running run of the same config
+  assert '6 runs: 1 done, 1 running, 3 waiting, 1 failed' in table
+  assert 'on 2 GPUs + 1 run(s) of configs without a logged speed yet' in table
+
+
+def test_dry_run_prints_commands_per_gpu_and_skips_done(tmp_path, capsys):
+  out = str(tmp_path / 'out')
+  _marker(os.path.join(out, 'scan8_3_freenerf'), run_status.DONE, {})
+  code = reproduce.main(['--dataset', 'dtu', '--views', '3', '--methods', 'freenerf',
+                         '--scenes', '8', '21', '40', '--data_dir', str(tmp_path), '--out', out,
+                         '--gpus', '2', '--dry_run'])
+  text = capsys.readouterr().out
+  assert code == 0
+  assert '# scan8_3_freenerf: done, skipped' in text
+  lines = text.splitlines()
+  assert lines[2].startswith('CUDA_VISIBLE_DEVICES=0 ') and 'train.py' in lines[2]
+  assert lines[3].startswith('CUDA_VISIBLE_DEVICES=0 ') and 'eval.py' in lines[3]
+  assert lines[5].startswith('CUDA_VISIBLE_DEVICES=1 ') and 'dtu_scan = 40' in lines[5]
+  assert not os.path.exists(os.path.join(out, 'reproduce.json'))  # a dry run writes nothing
+
+
+def _fake_run(root, name, code):
+  """A Run whose 'train' prints its device and whose 'eval' exits with `code`."""
+  script = 'import os, sys; print("device", os.environ.get("CUDA_VISIBLE_DEVICES"))'
+  return reproduce.Run(name, 'dtu', 'scan8', 3, 'freenerf', 'x.gin', os.path.join(root, name),
+                       (sys.executable, '-c', script),
+                       (sys.executable, '-c', f'import sys; print("error: bad {name}"); '
+                                              f'sys.exit({code})'))
+
+
+def test_scheduler_uses_one_gpu_per_run_and_goes_on_after_failures(tmp_path):
+  root = str(tmp_path)
+  runs = [_fake_run(root, f'r{k}', 1 if k == 1 else 0) for k in range(4)]
+  said = []
+  results = reproduce.run_all(runs, 2, said.append)
+  assert results == {'r0': True, 'r1': False, 'r2': True, 'r3': True}
+  devices = set()
+  for run in runs:
+    with open(os.path.join(run.run_dir, run_status.LOG)) as f:
+      log = f.read()
+    devices.add(log.split('device ')[1].split()[0])
+    assert log.startswith('$ CUDA_VISIBLE_DEVICES=')
+    assert not os.path.exists(os.path.join(run.run_dir, run_status.RUNNING))
+  assert devices == {'0', '1'}
+  assert run_status.read_state(runs[1].run_dir).note == 'eval exit 1: error: bad r1'
+  assert any('r1: FAILED in eval (exit 1): error: bad r1' in s for s in said)
+  assert os.path.isfile(os.path.join(runs[0].run_dir, run_status.DONE))
+  # A retry clears the failure once the run succeeds.
+  fixed = _fake_run(root, 'r1', 0)
+  assert reproduce.run_all([fixed], 0, said.append) == {'r1': True}
+  assert run_status.read_state(fixed.run_dir).status == 'done'
+
+
+def test_stopping_leaves_an_interrupted_run_waiting(tmp_path):
+  run = reproduce.Run('slow', 'dtu', 'scan8', 3, 'freenerf', 'x.gin', str(tmp_path / 'slow'),
+                      (sys.executable, '-c', 'import time; time.sleep(60)'), ('true',))
+  stop = threading.Event()
+  threading.Timer(1.0, stop.set).start()
+  assert reproduce.execute(run, None, stop, print) is None
+  state = run_status.read_state(run.run_dir)
+  assert state.status == 'waiting'
+  assert not os.path.exists(os.path.join(run.run_dir, run_status.FAILED))
+
+
+def test_train_is_skipped_once_the_last_checkpoint_exists(tmp_path):
+  fail = (sys.executable, '-c', 'import sys; sys.exit(3)')
+  ok = (sys.executable, '-c', 'pass')
+  run = reproduce.Run('r', 'dtu', 'scan8', 3, 'freenerf', 'x.gin', str(tmp_path / 'r'), fail, ok,
+                      max_steps=5)
+  os.makedirs(os.path.join(run.run_dir, 'checkpoints', '4'))
+  assert reproduce.execute(run, None, threading.Event(), print) is False  # step 4 < 5: trains
+  os.makedirs(os.path.join(run.run_dir, 'checkpoints', '5'))
+  assert reproduce.execute(run, None, threading.Event(), print) is True
+  with open(os.path.join(run.run_dir, run_status.LOG)) as f:
+    assert 'train.py skipped: the checkpoint of step 5 is the last' in f.read()
