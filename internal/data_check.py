@@ -35,6 +35,7 @@ PAPER_SCENES = {
 PAPER_VIEWS = {'dtu': (3, 6, 9), 'llff': (3, 6, 9), 'blender': (8,)}
 # Config.factor of configs/{dtu,llff,blender}.gin (tests/check_data_test.py compares).
 PAPER_FACTORS = {'dtu': 4, 'llff': 8, 'blender': 2}
+DTU_RELEASE_SIZE = (1200, 1600)  # (h, w) of DTU's Rectified images (MVSNet's 640x512 are others)
 DATASET_NAMES = {'dtu': 'DTU', 'llff': 'LLFF', 'blender': 'Blender'}
 MAX_LISTED = 4  # names listed per line before "..."
 
@@ -126,6 +127,8 @@ def _dtu_scan(root, rect, scan, mask_dir, factor, calibration_ok):
   if shapes:
     h, w = shapes[0]
     text += f', {w}x{h} ({w // factor}x{h // factor} at factor {factor})'
+    if (h, w) != DTU_RELEASE_SIZE:
+      text += '; the DTU release\'s are 1600x1200'
   result.present.append(text)
   if absent:
     result.missing.append(f'{_rel(scan_dir, root)}/: {len(absent)} of the {len(used)} used images '
