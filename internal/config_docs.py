@@ -138,6 +138,12 @@ def list_configs(config_dir=configs.CONFIG_DIR):
   return sorted(found, key=lambda c: (c.dataset, c.views, c.method))
 
 
+def list_text(paper_configs=None):
+  """The paper configs, one `PaperConfig.line()` each (what `train.py --list_configs` prints)."""
+  paper_configs = list_configs() if paper_configs is None else paper_configs
+  return '\n'.join(c.line() for c in paper_configs)
+
+
 def _cell(text):
   return text.replace('|', '\\|')
 

@@ -29,8 +29,7 @@ def parse_args(argv):
 def main(argv=None):
   args = parse_args(sys.argv[1:] if argv is None else argv)
   if args.list:
-    for config in config_docs.list_configs():
-      print(config.line())
+    print(config_docs.list_text())
     return 0
   text = config_docs.markdown()
   if args.write:
