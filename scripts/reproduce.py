@@ -28,6 +28,7 @@ import json
 import os
 import queue
 import shlex
+import signal
 import socket
 import subprocess
 import sys
@@ -272,9 +273,12 @@ def _write_json(path, record):
   os.replace(path + '.tmp', path)
 
 
-def run_command(cmd, log, env, stop):
-  """Runs cmd with output to `log`; its exit status, or None when `stop` was set meanwhile."""
+def run_command(cmd, log, env, stop, started=None):
+  """Runs cmd with output to `log`; its exit status, or None when `stop` was set meanwhile.
+  `started(pid)` is called once the subprocess exists."""
   process = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, cwd=ROOT, env=env)
+  if started:
+    started(process.pid)
   while True:
     try:
       return_code = process.wait(timeout=0.5)
@@ -308,11 +312,14 @@ def execute(run, gpu, stop, say):
         if stage == 'train' and run.max_steps and trained >= run.max_steps:
           log.write(f'# train.py skipped: the checkpoint of step {trained} is the last\n')
           continue
-        _write_json(running_path, {'pid': os.getpid(), 'host': socket.gethostname(), 'gpu': gpu,
-                                   'stage': stage, 'started': time.time()})
+        marker = {'pid': os.getpid(), 'host': socket.gethostname(), 'gpu': gpu, 'stage': stage,
+                  'started': time.time()}
+        _write_json(running_path, marker)
         log.write(f'$ {env_prefix(gpu)}{shlex.join(cmd)}\n')
         log.flush()
-        code = run_command(cmd, log, env, stop)
+        # The subprocess's pid too: it may outlive a runner killed with SIGKILL.
+        code = run_command(cmd, log, env, stop,
+                           lambda pid: _write_json(running_path, dict(marker, child_pid=pid)))
         if code is None:
           return None
         if code:
@@ -339,31 +346,36 @@ def run_all(runs, gpus, say):
     todo.put(run)
   stop, results = threading.Event(), {}
 
-  def worker(gpu):
-    while not stop.is_set():
-      try:
-        run = todo.get_nowait()
-      except queue.Empty:
-        return
-      if run_status.running_marker(run.run_dir):
-        say(f'{run.name}: running in another process, skipped')
-        continue
-      say(f'{run.name}: started' + (f' on GPU {gpu}' if gpu is not None else ''))
-      results[run.name] = execute(run, gpu, stop, say)
+  def worker(gpu, finished):
+    try:
+      while not stop.is_set():
+        try:
+          run = todo.get_nowait()
+        except queue.Empty:
+          return
+        if run_status.running_marker(run.run_dir):
+          say(f'{run.name}: running in another process, skipped')
+          continue
+        say(f'{run.name}: started' + (f' on GPU {gpu}' if gpu is not None else ''))
+        results[run.name] = execute(run, gpu, stop, say)
+    finally:
+      finished.set()
 
-  threads = [threading.Thread(target=worker, args=(i if gpus else None,), daemon=True)
-             for i in range(max(gpus, 1))]
-  for thread in threads:
-    thread.start()
+  finished = [threading.Event() for _ in range(max(gpus, 1))]
+  for i, event in enumerate(finished):
+    threading.Thread(target=worker, args=(i if gpus else None, event), daemon=True).start()
+
+  def wait():
+    # Polls with sleep: a Ctrl-C that interrupts Thread.join can mark a live thread as finished
+    # (CPython 3.11), and the main thread must outlive the workers' cleanup.
+    while not all(e.is_set() for e in finished):
+      time.sleep(0.2)
   try:
-    while any(t.is_alive() for t in threads):
-      for thread in threads:
-        thread.join(timeout=0.5)
+    wait()
   except KeyboardInterrupt:
     say('interrupted: stopping the running subprocesses (a new start resumes them)')
     stop.set()
-    for thread in threads:
-      thread.join()
+    wait()
     raise
   return results
 
@@ -375,6 +387,10 @@ def write_tables(out, tables_dir, say):
     make_tables.main([out, '--out', tables_dir])
   except SystemExit as e:
     say(f'tables not written: {e}')
+
+
+def _raise_interrupt(signum, frame):
+  raise KeyboardInterrupt
 
 
 def check_inputs(args):
@@ -422,7 +438,15 @@ def main(argv=None):
       say(f'{run.name}: done, skipped')
     else:
       todo.append(run)
-  results = run_all(todo, args.gpus, say)
+  # SIGTERM stops like Ctrl-C: the subprocesses are terminated, not left running unwatched.
+  previous = signal.signal(signal.SIGTERM, _raise_interrupt)
+  try:
+    results = run_all(todo, args.gpus, say)
+  except KeyboardInterrupt:
+    print(status_text(runs, args.gin_bindings, args.gpus or 1))
+    return 130
+  finally:
+    signal.signal(signal.SIGTERM, previous)
   write_tables(os.path.abspath(args.out), args.tables_dir or os.path.join(args.out, 'tables'),
                say)
   print(status_text(runs, args.gin_bindings, args.gpus or 1))

@@ -5,7 +5,8 @@ A run folder (Config.checkpoint_dir) may hold:
   metrics.json          eval.py's results (also written by train.py's timed evaluations)
   checkpoints/<step>/   train.py's checkpoints (only complete ones have a plain number)
   train/                TensorBoard events: train/psnr_level1, train/seconds_per_step, ...
-  reproduce.running     {"pid", "host", "gpu", "stage", "started"} while the runner works on it
+  reproduce.running     {"pid", "host", "gpu", "stage", "started", "child_pid"} while the runner
+                        (pid) or its train.py / eval.py (child_pid) works on it
   reproduce.failed      {"stage", "returncode", "message"} after a failed train.py or eval.py
   reproduce.done        written once eval.py has finished
 Status: 'done' (reproduce.done, or metrics.json of the last step), 'running' (a live runner
@@ -69,9 +70,13 @@ def pid_alive(pid):
 
 
 def running_marker(run_dir):
-  """The reproduce.running record if its process is alive on this host, else None."""
+  """The reproduce.running record if its runner or its train.py / eval.py subprocess is alive on
+  this host, else None."""
   marker = read_json(os.path.join(run_dir, RUNNING))
-  if not marker or marker.get('host') != socket.gethostname() or not pid_alive(marker.get('pid')):
+  if not marker or marker.get('host') != socket.gethostname():
+    return None
+  if not (pid_alive(marker.get('pid')) or
+          (marker.get('child_pid') is not None and pid_alive(marker['child_pid']))):
     return None
   return marker
 

@@ -194,3 +194,42 @@ def test_train_is_skipped_once_the_last_checkpoint_exists(tmp_path):
   assert reproduce.execute(run, None, threading.Event(), print) is True
   with open(os.path.join(run.run_dir, run_status.LOG)) as f:
     assert 'train.py skipped: the checkpoint of step 5 is the last' in f.read()
+
+
+def test_a_live_subprocess_keeps_a_run_running(tmp_path):
+  run_dir = str(tmp_path / 'r')
+  dead = 2 ** 22 + 12345
+  _marker(run_dir, run_status.RUNNING, {'pid': dead, 'host': socket.gethostname(),
+                                        'child_pid': os.getpid(), 'stage': 'train'})
+  assert run_status.read_state(run_dir).status == 'running'
+  _marker(run_dir, run_status.RUNNING, {'pid': dead, 'host': socket.gethostname(),
+                                        'child_pid': dead})
+  assert run_status.read_state(run_dir).status == 'waiting'
+
+
+def test_sigterm_stops_the_runner_and_its_train_process(tmp_path):
+  """SIGTERM to the runner terminates train.py too and leaves the run waiting (not failed)."""
+  import signal
+  import subprocess
+  import time
+  from internal.synthetic import scenes, writers
+  data, out = str(tmp_path / 'dtu'), str(tmp_path / 'out')
+  writers.write_scene(scenes.get_scene('table'), data, 32, fmt='dtu', scan=8)
+  runner = subprocess.Popen(
+      [sys.executable, '-m', 'scripts.reproduce', '--dataset', 'dtu', '--views', '3',
+       '--methods', 'freenerf', '--scenes', '8', '--data_dir', data, '--out', out],
+      cwd=reproduce.ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+  marker_path = os.path.join(out, 'scan8_3_freenerf', run_status.RUNNING)
+  deadline = time.time() + 60
+  marker = None
+  while time.time() < deadline and not (marker and marker.get('child_pid')):
+    marker = run_status.read_json(marker_path)
+    time.sleep(0.2)
+  assert marker and marker.get('child_pid'), runner.communicate(timeout=60)[0]
+  runner.send_signal(signal.SIGTERM)
+  output = runner.communicate(timeout=60)[0]
+  assert runner.returncode == 130, output
+  assert 'interrupted' in output and 'scan8_3_freenerf  waiting' in output
+  assert not run_status.pid_alive(marker['child_pid'])
+  assert not os.path.exists(marker_path)
+  assert not os.path.exists(os.path.join(out, 'scan8_3_freenerf', run_status.FAILED))
