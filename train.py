@@ -7,6 +7,7 @@ anything is written), a run folder in use, a run that only skips updates or a fa
 128 + the signal number after SIGTERM / SIGINT, with a checkpoint of the step it stopped at.
 """
 import contextlib
+import sys
 import time
 
 import jax
@@ -14,6 +15,7 @@ import tqdm
 
 from internal import checkpoints
 from internal import cli
+from internal import config_docs
 from internal import datasets
 from internal import errors
 from internal import evaluation
@@ -232,11 +234,16 @@ def add_flags(parser):
   parser.add_argument('--coordinator_address', help='host:port of process 0')
   parser.add_argument('--num_processes', type=int, help='number of hosts')
   parser.add_argument('--process_id', type=int, help="this host's index")
+  parser.add_argument('--list_configs', action='store_true',
+                      help='print the paper configs (file, dataset, views, method, steps) and exit')
 
 
 def main(argv=None):
   """The script: one `error: ...` line and exit status 1 on bad settings, data or writes;
   128 + the signal number after a SIGTERM / SIGINT (with its checkpoint written)."""
+  if '--list_configs' in (sys.argv[1:] if argv is None else argv):  # needs no Config
+    print(config_docs.list_text())
+    return
   with cli.reported():
     args, config = experiment.parse_flags(__doc__.splitlines()[0], argv, extra_flags=add_flags)
     parallel.initialize_distributed(args.coordinator_address, args.num_processes,

@@ -54,9 +54,9 @@ class Config:
   lr_final: float = 2e-5  # Learning rate at max_steps.
   lr_delay_steps: int = 512  # Warm-up length.
   lr_delay_mult: float = 0.01  # Warm-up multiplier at step 0.
-  adam_beta1: float = 0.9
-  adam_beta2: float = 0.999
-  adam_eps: float = 1e-8
+  adam_beta1: float = 0.9  # Adam's first-moment decay (the release: flax.optim.Adam's 0.9).
+  adam_beta2: float = 0.999  # Adam's second-moment decay.
+  adam_eps: float = 1e-8  # Added to the root of the second moment in Adam's denominator.
   grad_max_val: float = 0.1  # Clip every gradient entry to [-v, v] first (0 disables).
   grad_max_norm: float = 0.1  # Then clip the global gradient norm (0 disables).
   skip_nonfinite_updates: bool = True  # Drop (and count) updates whose clipped gradient or new

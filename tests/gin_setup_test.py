@@ -94,11 +94,12 @@ def test_include_cycle_terminates(tmp_path):
 def test_train_script_prints_no_lookup_errors_and_one_line_for_a_missing_include(tmp_path):
   bad = tmp_path / 'bad.gin'
   bad.write_text("include 'dtu.gin'\ninclude 'nope.gin'\n")
-  code = ('import sys; from internal import experiment; '
-          'experiment.parse_flags("x", sys.argv[1:], require_checkpoint_dir=False); '
+  code = ('import sys\nfrom internal import cli, experiment\nwith cli.reported():\n'
+          '  experiment.parse_flags("x", sys.argv[1:], require_checkpoint_dir=False)\n'
           'print("loaded")')
-  ok = subprocess.run([sys.executable, '-c', code, '--gin_configs', 'configs/dtu_3_freenerf.gin'],
-                      cwd=ROOT, capture_output=True, text=True, timeout=120)
+  data = ['--gin_bindings', "Config.data_dir = 'data/dtu/Rectified'", 'Config.dtu_scan = 8']
+  ok = subprocess.run([sys.executable, '-c', code, '--gin_configs', 'configs/dtu_3_freenerf.gin']
+                      + data, cwd=ROOT, capture_output=True, text=True, timeout=120)
   assert ok.returncode == 0 and 'loaded' in ok.stdout, ok.stderr
   assert 'Path not found' not in ok.stderr
   failed = subprocess.run([sys.executable, '-c', code, '--gin_configs', str(bad)], cwd=ROOT,
