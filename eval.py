@@ -7,6 +7,7 @@ Each metrics file also states the result's cost: the checkpoint's training secon
 config.gin names another loader or scene) is refused unless --force.
 """
 import json
+import os
 
 from internal import cli
 from internal import evaluation
@@ -24,7 +25,10 @@ def main(argv=None):
   """The script: one `error: ...` line and exit status 1 on a bad setting, folder or result."""
   with cli.reported():
     args, config = experiment.parse_flags(__doc__.splitlines()[0], argv, add_flags)
-    print(json.dumps(evaluate(config, force=args.force), indent=2))
+    summary = evaluate(config, force=args.force)
+    print(json.dumps(summary, indent=2))
+    folder = os.path.join(config.checkpoint_dir, f"eval_step_{summary['step']}")
+    print(f"wrote {folder} (renders, metrics.json, metrics.csv); test PSNR {summary['psnr']:.2f}")
 
 
 if __name__ == '__main__':

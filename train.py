@@ -13,6 +13,7 @@ import time
 import jax
 import tqdm
 
+from internal import banner
 from internal import checkpoints
 from internal import cli
 from internal import config_docs
@@ -122,6 +123,8 @@ def _train_loop(config, model, mesh, local_batch, train_views, test_views, state
   if start >= config.max_steps:
     print(f'Step {start} already reaches Config.max_steps = {config.max_steps}; nothing to train.')
     return state
+  for line in banner.run_banner(config, train_views, mesh.size, start):
+    print(line)
   logging_utils.save_gin_config(config.checkpoint_dir)
   logger = logging_utils.SummaryLogger(config.checkpoint_dir)
   closing(stack, logger.close)
@@ -162,7 +165,7 @@ def _train_loop(config, model, mesh, local_batch, train_views, test_views, state
   bar = tqdm.tqdm(total=config.max_steps, initial=start, desc='train', dynamic_ncols=True)
   closing(stack, bar.close)
   last_step, last_seconds = start, clock.offset
-  step, seconds, saved_step = start, clock.offset, None
+  step, seconds, saved_step, projected = start, clock.offset, None, False
   put = lambda batch: parallel.shard_batch(batch, mesh)  # on the prefetch thread
   stop.defer()  # From here a SIGTERM / SIGINT stops the loop after the step in flight.
   with datasets.prefetch(sampler, depth=3, put_fn=put) as batches:
@@ -185,6 +188,9 @@ def _train_loop(config, model, mesh, local_batch, train_views, test_views, state
           seconds_per_step = max(seconds - last_seconds, 1e-9) / timed_steps
           stats.update(seconds_per_step=seconds_per_step,
                        rays_per_s=config.batch_size / seconds_per_step)
+          if not projected:  # the first timed interval: say what the run will take
+            tqdm.tqdm.write(banner.projection(seconds_per_step, step, config.max_steps))
+            projected = True
         stats.update(train_seconds=seconds, compile_seconds=clock.compile_seconds)
         logger.scalars(step, stats, prefix='train/')
         bar.set_postfix(loss=f"{stats['loss']:.4f}", psnr=f"{stats['psnr_level1']:.2f}",
