@@ -81,7 +81,9 @@ class Scale:
   compute_lpips: bool = True
 
 
-QUICK_SCALE = Scale(res=32, budget_seconds=1.5, eval_fractions=(0.5, 1.0), pilot_steps=10,
+# Its first evaluation at a quarter of the budget: at 4 ms a step the pilot's rate is noisy and
+# runs planned from it end after 0.6-1.0 of the 1.5 s, which must not come before that evaluation.
+QUICK_SCALE = Scale(res=32, budget_seconds=1.5, eval_fractions=(0.25, 1.0), pilot_steps=10,
                     num_test_views=2, blender_train_frames=100, mlp_depth=1, compute_lpips=False)
 # Quick mode: the default scale's knob values would make tiny runs slow; these keep it tiny.
 QUICK_BASE = Knobs(num_samples=4, batch_size=64, net_width=8)
