@@ -38,7 +38,7 @@ def test_without_the_filter_gin_logs_the_lookups(caplog):
     gin.parse_config_files_and_bindings(
         [os.path.join(configs.CONFIG_DIR, 'dtu_3_freenerf.gin')], [], skip_unknown=False)
     assert [r.getMessage() for r in _gin_lookup_errors(caplog)] == [
-        'Path not found: dtu.gin', 'Path not found: freenerf.gin']
+        'Path not found: dtu.gin', 'Path not found: base.gin', 'Path not found: freenerf.gin']
   finally:
     for f in installed:
       root.addFilter(f)
