@@ -5,11 +5,9 @@ from typing import Optional, Tuple
 
 import gin
 
+from internal import gin_registry
 from internal import gin_setup
-from internal import models  # noqa: F401  (registers the model configurables before parsing)
-from internal import nerf_model  # noqa: F401  (registers NerfModel before parsing)
-from internal import render_config  # noqa: F401  (registers RenderConfig)
-from internal.errors import ConfigError  # noqa: F401  (configs.ConfigError, used widely)
+from internal.errors import ConfigError
 
 
 @gin.configurable
@@ -145,6 +143,7 @@ def load_config(gin_configs=(), gin_bindings=()):
   for path in gin_configs:
     if not os.path.isfile(path):
       raise ConfigError(f'Gin config file not found: {path}. Pass an existing file to --gin_configs.')
+  gin_registry.register_all()
   gin.clear_config()
   _add_search_path_once()
   try:

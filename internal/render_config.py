@@ -1,7 +1,8 @@
 """Settings of render.py (camera paths and videos): one gin-configurable dataclass.
 
-`internal.experiment` imports this module, so `RenderConfig.*` bindings may sit in the gin files
-that train.py and eval.py read too. render.py's flags (--num_frames) override the gin values.
+`configs.load_config` registers it before every parse (internal/gin_registry.py), so
+`RenderConfig.*` bindings may sit in the gin files that train.py and eval.py read too (they do
+not use them). render.py's flags (--num_frames) override the gin values.
 """
 import dataclasses
 from typing import Optional, Tuple

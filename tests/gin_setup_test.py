@@ -1,13 +1,17 @@
-"""Tests of internal/gin_setup.py: paper configs load without gin's false 'Path not found' lines,
-and an include of a missing file is still a one-line error."""
+"""Tests of internal/gin_setup.py and internal/gin_registry.py: paper configs load without gin's
+false 'Path not found' lines, an include of a missing file is still a one-line error, and every
+module with configurables is registered before parsing."""
+import glob
 import logging
 import os
+import re
 import subprocess
 import sys
 
 import pytest
 
 from internal import configs
+from internal import gin_registry
 from internal import gin_setup
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -34,6 +38,7 @@ def test_without_the_filter_gin_logs_the_lookups(caplog):
   try:
     caplog.set_level(logging.DEBUG)
     import gin
+    gin_registry.register_all()
     gin.clear_config()
     gin.parse_config_files_and_bindings(
         [os.path.join(configs.CONFIG_DIR, 'dtu_3_freenerf.gin')], [], skip_unknown=False)
@@ -107,3 +112,27 @@ def test_train_script_prints_no_lookup_errors_and_one_line_for_a_missing_include
   assert failed.returncode != 0
   lines = [line for line in failed.stderr.splitlines() if line.strip()]
   assert len(lines) == 1 and lines[0].startswith('error: ') and 'nope.gin' in lines[0], lines
+
+
+def test_registry_lists_every_module_with_configurables():
+  registers = re.compile(r'^\s*(@gin\.configurable|gin\.external_configurable\()', re.M)
+  found = set()
+  for path in glob.glob(os.path.join(ROOT, 'internal', '**', '*.py'), recursive=True):
+    with open(path) as f:
+      if registers.search(f.read()):
+        found.add(os.path.relpath(path, ROOT)[:-3].replace(os.sep, '.'))
+  assert found == set(gin_registry.CONFIGURABLE_MODULES) | {'internal.configs'}
+
+
+def test_configs_imports_no_model_module_until_it_parses():
+  code = ('import sys\nfrom internal import configs\n'
+          'print(sorted(set(sys.modules) & {"internal.models", "internal.nerf_model", '
+          '"internal.render_config", "jax", "flax"}))\n'
+          'configs.load_config([], ["MipNerfModel.num_samples = 3", "RenderConfig.fps = 5"])\n'
+          'print(sorted(set(sys.modules) & {"internal.models", "internal.nerf_model", '
+          '"internal.render_config"}))')
+  result = subprocess.run([sys.executable, '-c', code], cwd=ROOT, capture_output=True, text=True,
+                          timeout=120)
+  assert result.returncode == 0, result.stderr
+  assert result.stdout.splitlines() == [
+      '[]', "['internal.models', 'internal.nerf_model', 'internal.render_config']"]
