@@ -18,6 +18,7 @@ import tqdm
 from internal import datasets
 from internal import experiment
 from internal import image_metrics
+from internal import images
 from internal import lpips
 from internal import parallel
 from internal import render_utils
@@ -30,10 +31,6 @@ from internal.errors import EvaluationError
 # A pixel is a floater when its rendered depth is in front of the true surface by more than
 # this fraction of the ray's [near, far].
 FLOATER_MARGIN = 0.1
-
-
-def to_uint8(image):
-  return (np.clip(np.nan_to_num(image), 0, 1) * 255 + 0.5).astype(np.uint8)
 
 
 def method_name(config):
@@ -154,9 +151,9 @@ def floater_metrics(out, true_depth, near, far):
 def save_images(out, views, i, folder):
   depth = (out['distance'] - views.near) / (views.far - views.near)
   stem = os.path.join(folder, f'{i:03d}')
-  iio.imwrite(stem + '_rgb.png', to_uint8(out['rgb']))
-  iio.imwrite(stem + '_depth.png', to_uint8(depth))
-  iio.imwrite(stem + '_acc.png', to_uint8(out['acc']))
+  iio.imwrite(stem + '_rgb.png', images.to_uint8(out['rgb']))
+  iio.imwrite(stem + '_depth.png', images.to_uint8(depth))
+  iio.imwrite(stem + '_acc.png', images.to_uint8(out['acc']))
   np.save(stem + '_depth.npy', out['distance'].astype(np.float32))  # for pseudo-GT depth
 
 

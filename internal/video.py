@@ -23,6 +23,7 @@ import imageio.v3 as iio
 import imageio_ffmpeg
 import numpy as np
 
+from internal import images
 from internal.errors import FreenerfError
 
 # Anchor colours of the depth colour map, dark (far) to bright (near), luminance increasing.
@@ -33,11 +34,6 @@ DEPTH_MODES = ('depth', 'disparity')
 
 class VideoEncodingError(FreenerfError, RuntimeError):
   """An mp4 could not be written; the one-line message says why and where the PNG frames are."""
-
-
-def to_uint8(image):
-  """uint8 image of a float image in [0, 1] (clipped; NaN -> 0)."""
-  return (np.clip(np.nan_to_num(np.asarray(image, np.float32)), 0, 1) * 255 + 0.5).astype(np.uint8)
 
 
 def colorize(values, lo, hi, colormap=SUNSET):
@@ -206,7 +202,7 @@ class FrameWriter:
   def _save(self, quantity, index, image):
     os.makedirs(os.path.join(self.folder, quantity), exist_ok=True)
     path = os.path.join(self.folder, quantity, f'{index:04d}.png')
-    iio.imwrite(path, to_uint8(image))
+    iio.imwrite(path, images.to_uint8(image))
     self.frame_files.setdefault(quantity, []).append(path)
 
   def add(self, outputs):

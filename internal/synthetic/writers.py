@@ -44,6 +44,7 @@ import numpy as np
 from internal import camera
 from internal import datasets
 from internal import dtu
+from internal import images
 from internal.synthetic import raycast
 from internal.synthetic import scenes
 
@@ -61,11 +62,6 @@ class SplitSummary:
     return f'{self.split}: {self.num_views} views -> {self.path}'
 
 
-def _to_uint8(x):
-  """[...] floats in [0, 1] -> uint8 (rounded)."""
-  return np.round(np.clip(x, 0.0, 1.0) * 255.0).astype(np.uint8)
-
-
 def _check_bounds(result, rig, name):
   """Raises ValueError if a hit lies outside the rig's [near, far] (would break the protocol)."""
   hits = result.depth[result.depth > 0]
@@ -80,7 +76,7 @@ def _write_frame(scene, c2w, res, focal, out_dir, file_path):
   _check_bounds(result, scene.rig, os.path.join(out_dir, file_path))
   rgb = result.rgb if result.alpha is None else np.concatenate(
       [result.rgb, result.alpha[..., None]], axis=-1)
-  iio.imwrite(os.path.join(out_dir, file_path + '.png'), _to_uint8(rgb))
+  iio.imwrite(os.path.join(out_dir, file_path + '.png'), images.to_uint8(rgb))
   np.save(os.path.join(out_dir, file_path + '_depth.npy'), result.depth.astype(np.float32))
 
 
@@ -181,7 +177,7 @@ def _write_dtu_view(scene, c2w, intrinsics, h, w, transform, paths):
   result = raycast.render(scene, origins, directions)
   _check_dtu_depths(result, c2w, intrinsics, h, w, transform, paths[0])
   image_path, depth_path, mask_path, calibration_path = paths
-  iio.imwrite(image_path, _to_uint8(result.rgb))
+  iio.imwrite(image_path, images.to_uint8(result.rgb))
   np.save(depth_path, result.depth.astype(np.float32))
   mask = np.where(result.object_mask, 255, 0).astype(np.uint8)
   iio.imwrite(mask_path, np.repeat(mask[..., None], 3, axis=-1))
@@ -229,7 +225,7 @@ def _write_llff_folder(folder, rgb, depths, factor):
   os.makedirs(folder, exist_ok=True)
   rgb, depths = datasets.downsample(rgb, factor), datasets.downsample_depth(depths, factor)
   for k in range(len(rgb)):
-    iio.imwrite(os.path.join(folder, f'image{k:03d}.png'), _to_uint8(rgb[k]))
+    iio.imwrite(os.path.join(folder, f'image{k:03d}.png'), images.to_uint8(rgb[k]))
     np.save(os.path.join(folder, f'image{k:03d}_depth.npy'), depths[k].astype(np.float32))
 
 
