@@ -141,16 +141,8 @@ class _Checker:
       self.fail(field, 'use a non-empty folder path (an empty one means the working folder)')
 
 
-def validate_config(config, loaders, model_names, require_data=True):
-  """Raises ConfigError for the first bad setting of a `Config`.
-
-  Args:
-    config: the Config.
-    loaders, model_names: the known Config.dataset_loader and Config.model names.
-    require_data: Config.data_dir must be set (every script except render.py's --compare).
-  """
-  check_types(config, 'Config')
-  c = _Checker(config, 'Config')
+def _check_data(c, config, loaders, model_names, require_data):
+  """Config's model and data settings."""
   c.one_of('model', model_names)
   c.one_of('dataset_loader', loaders)
   c.text('data_dir', 'bind it to a scene folder' if require_data else None)
@@ -176,6 +168,10 @@ def validate_config(config, loaders, model_names, require_data=True):
   c.at_least('precrop_steps', 0)
   c.within('precrop_fraction', 0, 1, low_open=True)
   c.at_least('render_chunk_size', 1)
+
+
+def _check_optimization(c, config):
+  """Config's schedule, optimizer, clipping and loss weights."""
   c.at_least('max_steps', 1)
   c.positive('max_train_seconds', optional=True)
   c.one_of('lr_schedule', train_utils.LR_SCHEDULES)
@@ -194,6 +190,10 @@ def validate_config(config, loaders, model_names, require_data=True):
                 'distortion_mult', 'depth_tv_mult'):
     c.at_least(field, 0.0)
   c.one_of('color_loss_reduction', losses.COLOR_REDUCTIONS)
+
+
+def _check_regularizers(c, config):
+  """Config's FreeNeRF and RegNeRF regularizer settings."""
   if config.freq_reg:
     c.one_of('freq_reg_mode', freq_reg.MODES)
     if (config.freq_reg_end_ratio is None) == (config.freq_reg_end_steps is None):
@@ -217,6 +217,10 @@ def validate_config(config, loaders, model_names, require_data=True):
   c.at_least('anneal_near_far_steps', 0)
   c.within('anneal_near_far_fraction', 0, 1, low_open=True)
   c.within('anneal_near_far_mid', 0, 1)
+
+
+def _check_evaluation_and_bookkeeping(c, config):
+  """Config's evaluation, seed, checkpoint and logging settings."""
   if config.eval_at_train_seconds is not None and (
       not config.eval_at_train_seconds or min(config.eval_at_train_seconds) <= 0):
     c.fail('eval_at_train_seconds', 'list training times in seconds > 0 (or None)')
@@ -231,6 +235,23 @@ def validate_config(config, loaders, model_names, require_data=True):
   c.at_least('visualize_every', 0)
   c.at_least('max_checkpoints', 1)
   c.at_least('max_consecutive_skipped_updates', 1)
+
+
+def validate_config(config, loaders, model_names, require_data=True):
+  """Raises ConfigError for the first bad setting of a `Config` (types first, then each group in
+  the order of Config's fields).
+
+  Args:
+    config: the Config.
+    loaders, model_names: the known Config.dataset_loader and Config.model names.
+    require_data: Config.data_dir must be set (every script except render.py's --compare).
+  """
+  check_types(config, 'Config')
+  c = _Checker(config, 'Config')
+  _check_data(c, config, loaders, model_names, require_data)
+  _check_optimization(c, config)
+  _check_regularizers(c, config)
+  _check_evaluation_and_bookkeeping(c, config)
 
 
 def validate_mlp(mlp, name='MLP'):
