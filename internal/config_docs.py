@@ -182,8 +182,9 @@ def markdown(paper_configs=None):
       'paper configs override many of them.', '',
       '## Paper configs', '',
       'The configs of the paper\'s tables are named `configs/{dataset}_{views}_{method}.gin`: '
-      '`dataset` is `dtu`, `llff` or `blender` (the base file `configs/{dataset}.gin` it '
-      'includes holds the data protocol), `views` the number of training views and `method` '
+      '`dataset` is `dtu`, `llff` or `blender` (the file `configs/{dataset}.gin` it includes '
+      'holds the data protocol and includes `configs/base.gin`, the optimization and logging '
+      'settings the three share), `views` the number of training views and `method` '
       'the method file it includes (`freenerf.gin`, `mipnerf.gin`, `regnerf.gin`; `nerf` and '
       '`freenerf_nerf` are the plain-NeRF model). Other gin files are building blocks or '
       'ablations applied after one of these (`configs/ablations.gin`, `corrected.gin`). '

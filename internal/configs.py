@@ -18,7 +18,8 @@ class Config:
   # Model.
   model: str = 'mipnerf'  # 'mipnerf' (MipNerfModel) or 'nerf' (NerfModel, separate coarse/fine).
   # Data.
-  dataset_loader: str = 'blender'  # Which loader reads `data_dir`.
+  dataset_loader: str = 'blender'  # Which loader reads `data_dir`: 'blender' (NeRF-synthetic
+  #   transforms_*.json), 'dtu' (a Rectified scan folder) or 'llff' (poses_bounds.npy, NDC rays).
   data_dir: Optional[str] = None  # Scene folder.
   synthetic_scene: Optional[str] = None  # If set and data_dir is empty, generate this scene there.
   synthetic_res: int = 64  # Image size of a generated scene.
@@ -52,9 +53,12 @@ class Config:
   lr_final: float = 2e-5  # Learning rate at max_steps.
   lr_delay_steps: int = 512  # Warm-up length.
   lr_delay_mult: float = 0.01  # Warm-up multiplier at step 0.
-  adam_beta1: float = 0.9  # Adam's first-moment decay (the release: flax.optim.Adam's 0.9).
-  adam_beta2: float = 0.999  # Adam's second-moment decay.
-  adam_eps: float = 1e-8  # Added to the root of the second moment in Adam's denominator.
+  adam_beta1: float = 0.9  # Decay of Adam's running mean of the gradients (the step's direction):
+  #   0.9 averages about the last 1 / (1 - 0.9) = 10 steps (the release's value).
+  adam_beta2: float = 0.999  # Decay of Adam's running mean of the squared gradients, whose root
+  #   divides each parameter's step: 0.999 averages about the last 1000 steps (the release's value).
+  adam_eps: float = 1e-8  # Added to that root in Adam's denominator, so that parameters with
+  #   near-zero gradients take bounded steps (the release's value).
   grad_max_val: float = 0.1  # Clip every gradient entry to [-v, v] first (0 disables).
   grad_max_norm: float = 0.1  # Then clip the global gradient norm (0 disables).
   skip_nonfinite_updates: bool = True  # Drop (and count) updates whose clipped gradient or new

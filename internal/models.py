@@ -99,8 +99,11 @@ class MLP(nn.Module):
   net_depth_condition: int = 1  # Layers of the view branch.
   net_width_condition: int = 128  # Width of the view branch.
   skip_layer: int = 4  # The input is concatenated after every skip_layer-th trunk layer.
-  num_rgb_channels: int = 3  # Outputs of the colour head (3: RGB).
-  activation: Callable = jax.nn.relu  # Hidden-layer nonlinearity (gin: @jax.nn.relu).
+  num_rgb_channels: int = 3  # Outputs of the colour head, one per image channel: the loaders,
+  #   losses and metrics are RGB, so 3.
+  activation: Callable = jax.nn.relu  # Nonlinearity after each layer of the trunk and of the
+  #   view branch (the density and colour heads stay linear): @jax.nn.relu or @jax.nn.softplus,
+  #   the two functions internal/models.py registers with gin.
   matmul_dtype: str = 'float32'  # 'float32' or 'bfloat16' operands (float32 accumulation).
   kernel_init: str = 'glorot_uniform'  # Dense kernels: 'glorot_uniform' (the release) or
   #   'he_uniform' (twice the variance at equal fan-in and fan-out); biases start at zero.
@@ -180,7 +183,8 @@ class MipNerfModel(EncodingBandsMixin, nn.Module):
   deg_view: int = 4  # Bands of the view-direction encoding.
   append_identity: bool = True  # Concatenate the raw input in front of each encoding.
   encoding_layout: str = 'sin_then_cos'  # See encoding.LAYOUTS.
-  density_activation: Callable = jax.nn.softplus  # Raw density -> density (>= 0).
+  density_activation: Callable = jax.nn.softplus  # Maps raw density (plus noise while training,
+  #   plus density_bias) to density >= 0: @jax.nn.softplus (mip-NeRF) or @jax.nn.relu (NeRF).
   density_bias: float = -1.0  # Added to raw density before the activation.
   density_noise: float = 1.0  # Std of Gaussian noise on raw density while training.
   density_noise_scope: str = 'level'  # 'level': one draw per level and step, shared by every

@@ -66,7 +66,8 @@ class NerfModel(EncodingBandsMixin, nn.Module):
   deg_view: int = 4  # Bands of the view-direction encoding.
   append_identity: bool = True  # Concatenate the raw input in front of each encoding.
   encoding_layout: str = 'by_band'  # See encoding.LAYOUTS ('by_band' as NeRF's PyTorch code).
-  density_activation: Callable = jax.nn.relu  # NeRF's: raw density -> density (>= 0).
+  density_activation: Callable = jax.nn.relu  # Maps raw density (plus noise while training,
+  #   plus density_bias) to density >= 0: @jax.nn.relu (NeRF) or @jax.nn.softplus (mip-NeRF).
   density_bias: float = 0.0  # Added to raw density before the activation.
   density_noise: float = 0.0  # Std of noise on raw density while training (raw_noise_std).
   last_delta: Optional[float] = 1e10  # Interval of the last sample (None: up to far).

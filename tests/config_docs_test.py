@@ -3,12 +3,14 @@ reference, every field is in it, and the comment parsing reads meanings and sect
 import dataclasses
 import importlib.util
 import os
+import re
 import sys
 
 import pytest
 
 from internal import config_docs
 from internal import configs
+from internal import experiment
 from scripts import config_docs as script
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -83,6 +85,13 @@ def test_every_dataclass_field_is_documented(name, module):
   text = config_docs.markdown(paper_configs=[])
   for field in expected:
     assert f'`{name}.{field}`' in text
+
+
+@pytest.mark.parametrize('field,names', [('dataset_loader', experiment.LOADERS),
+                                         ('model', experiment.MODELS)])
+def test_a_name_settings_meaning_lists_exactly_the_known_names(field, names):
+  meaning = {d.name: d.meaning for d in config_docs.field_docs(configs.Config)}[field]
+  assert sorted(set(re.findall(r"'([a-z_]+)'", meaning))) == sorted(names), meaning
 
 
 def test_a_field_added_to_config_shows_up():
