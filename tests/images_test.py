@@ -1,4 +1,4 @@
-"""Tests of internal/images.py: the one float -> uint8 conversion of every PNG the project writes."""
+"""Tests of internal/images.py: the float -> uint8 conversion of every PNG the project writes."""
 import numpy as np
 
 from internal import images
