@@ -2,12 +2,12 @@
 
 gin looks an include such as `include 'dtu.gin'` up in each search path in turn: '' (the working
 directory) first, then the project's configs/. For each path it also asks its package-resource
-reader, which logs `ERROR:root:Path not found: dtu.gin` when the name is no package path, so every
-paper config printed such a line although gin found the file next, in configs/. `prepare` (called
-by `configs.load_config`) installs `IncludeLookupFilter`, which drops exactly those records whose
-file does exist in a search path, and checks every include of the gin files first, so an include
-of a file that exists nowhere is one `MissingIncludeError` line naming the including file (gin's
-own message is a multi-line IOError traceback).
+reader, which logs `ERROR:root:Path not found: dtu.gin` when the name is no package path:
+unfiltered, every paper config prints such lines although gin finds the files next, in configs/.
+`prepare` (called by `configs.load_config`) installs `IncludeLookupFilter`, which drops exactly
+those records whose file does exist in a search path, and checks every include of the gin files
+first, so an include of a file that exists nowhere is one `MissingIncludeError` line naming the
+including file (gin's own message is a multi-line IOError traceback).
 """
 import logging
 import os
