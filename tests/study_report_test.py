@@ -1,10 +1,13 @@
-"""scripts/study_report.py: hand-computed tables, sentences and Pareto fronts of a synthetic CSV."""
+"""The study report (internal/study/report_*, scripts/study_report.py): hand-computed tables,
+sentences and Pareto fronts of a synthetic CSV."""
 import csv
 import json
 
 import matplotlib.image
 import pytest
 
+from internal.study import report_data
+from internal.study import report_text
 from scripts import study_report
 
 COLUMNS = ('run', 'seed', 'parts', 'scene_kind', 'num_views', 'method', 'num_samples',
@@ -12,8 +15,8 @@ COLUMNS = ('run', 'seed', 'parts', 'scene_kind', 'num_views', 'method', 'num_sam
            'occ_reg_mult', 'budget_seconds', 'checkpoint', 'final', 'train_seconds', 'step',
            'compile_seconds', 'ms_per_step', 'psnr', 'ssim', 'lpips', 'depth_mae', 'near_weight',
            'floater_fraction', 'render_seconds_per_image')
-# The base of the synthetic rows below (the study's own base is study_report.DEFAULTS).
-TEST_BASE = dict(study_report.DEFAULTS, num_samples=64, batch_size=512)
+# The base of the synthetic rows below (the study's own base is report_data.DEFAULTS).
+TEST_BASE = dict(report_data.DEFAULTS, num_samples=64, batch_size=512)
 BASE_PARTS = 'views;samples;precision;fixed_ratio;occ;mask_order;seeds'
 
 
@@ -182,55 +185,55 @@ def test_pareto_tables_name_the_front_runs(report):
 
 
 def test_pareto_front_function():
-  assert study_report.pareto_front([3.0], [1.0]) == [0]
-  assert study_report.pareto_front([], []) == []
+  assert report_data.pareto_front([3.0], [1.0]) == [0]
+  assert report_data.pareto_front([], []) == []
   # Costs 1, 2, 3 with rising quality; 4 is slower and worse than 3.
-  assert study_report.pareto_front([2, 1, 3, 4], [5, 4, 6, 5.5]) == [1, 0, 2]
+  assert report_data.pareto_front([2, 1, 3, 4], [5, 4, 6, 5.5]) == [1, 0, 2]
   # Equal cost: only the better one; equal quality: only the cheaper one.
-  assert study_report.pareto_front([1, 1, 2], [3, 4, 4]) == [1]
+  assert report_data.pareto_front([1, 1, 2], [3, 4, 4]) == [1]
   # Exactly equal points: the first (lowest index) only.
-  assert study_report.pareto_front([1, 2, 2], [1, 5, 5]) == [0, 1]
+  assert report_data.pareto_front([1, 2, 2], [1, 5, 5]) == [0, 1]
   # Missing or NaN coordinates never count.
-  assert study_report.pareto_front([1, None, 2, 0.5], [1, 9, float('nan'), None]) == [0]
+  assert report_data.pareto_front([1, None, 2, 0.5], [1, 9, float('nan'), None]) == [0]
   # A point better than all: alone on the front.
-  assert study_report.pareto_front([5, 1, 2], [1, 2, 3]) == [1, 2]
+  assert report_data.pareto_front([5, 1, 2], [1, 2, 3]) == [1, 2]
 
 
 def test_run_labels():
-  label = lambda row: study_report.run_label(row, base=TEST_BASE)
-  row = study_report.parse_row(run_rows('r', 'samples', 'dtu', 10.0, num_samples=32)[0])
+  label = lambda row: report_data.run_label(row, base=TEST_BASE)
+  row = report_data.parse_row(run_rows('r', 'samples', 'dtu', 10.0, num_samples=32)[0])
   assert label(row) == 'S=32'
-  row = study_report.parse_row(run_rows('r', 'views', 'dtu', 10.0, method='mipnerf')[0])
+  row = report_data.parse_row(run_rows('r', 'views', 'dtu', 10.0, method='mipnerf')[0])
   assert row['reg_end_ratio'] is None and row['occ_reg_mult'] == 0.0
   assert label(row) == 'mip-NeRF'  # Its empty FreeNeRF knobs are not listed.
-  row = study_report.parse_row(run_rows('r', 'x', 'dtu', 10.0, net_width=128,
+  row = report_data.parse_row(run_rows('r', 'x', 'dtu', 10.0, net_width=128,
                                         matmul_dtype='bfloat16', occ_reg_mult=0)[0])
   assert label(row) == 'W=128, bf16, no L_occ'
-  row = study_report.parse_row(run_rows('r', 'x', 'dtu', 10.0, mask_mode='fixed',
+  row = report_data.parse_row(run_rows('r', 'x', 'dtu', 10.0, mask_mode='fixed',
                                         fixed_ratio=0.3)[0])
   assert label(row) == 'fixed 30%'
-  assert label(study_report.parse_row(run_rows('r', 'x', 'dtu', 1.0)[0])) == (
+  assert label(report_data.parse_row(run_rows('r', 'x', 'dtu', 1.0)[0])) == (
       'base')
 
 
 def test_rows_in_code_and_a_quick_mode_subset(tmp_path):
   """Typed rows work as input; a CSV with only the views part skips every other figure."""
   rows = [r for r in synthetic_rows() if r['run'] in ('base_b', 'mip3_b')]
-  rows = [study_report.parse_row(r) for r in rows]
+  rows = [report_data.parse_row(r) for r in rows]
   rows = [dict(r, parts=('views',)) for r in rows]
-  paths = study_report.write_report(rows, tmp_path / 'out')
+  paths = report_text.write_report(rows, tmp_path / 'out')
   names = sorted(p.rsplit('/', 1)[-1] for p in map(str, paths))
   assert names == ['claim2_views.png', 'headlines.json', 'pareto_render.png', 'pareto_train.png',
                    'quality_vs_time.png', 'results.md']
   results = (tmp_path / 'out' / 'results.md').read_text()
   assert '`rows given in code`: 2 runs, 4 rows' in results
-  assert results.count('Skipped: ') == 9  # 4 knobs, claims 1 3 4 5, seeds.
+  assert results.count('Skipped: ') == 10  # 4 knobs, claims 1 3 4 5, baselines, seeds.
   assert "Skipped: no setting of part 'seeds' with several seeds." in results
   assert '| blender | 3 | 17.00 | 20.00 | +3.00 |' in results
 
 
 def test_no_rows_at_all(tmp_path):
-  paths = study_report.write_report([], tmp_path)
+  paths = report_text.write_report([], tmp_path)
   assert [p.rsplit('/', 1)[-1] for p in map(str, paths)] == ['results.md', 'headlines.json']
   results = (tmp_path / 'results.md').read_text()
   assert ': 0 runs, 0 rows' in results
@@ -239,7 +242,7 @@ def test_no_rows_at_all(tmp_path):
 
 def test_missing_column_is_an_error():
   with pytest.raises(ValueError, match='psnr'):
-    study_report.parse_row({'run': 'a', 'parts': 'views', 'scene_kind': 'dtu', 'num_views': '3',
+    report_data.parse_row({'run': 'a', 'parts': 'views', 'scene_kind': 'dtu', 'num_views': '3',
                             'method': 'freenerf', 'checkpoint': '0', 'train_seconds': '1'})
 
 
@@ -250,10 +253,10 @@ def test_a_quick_mode_base_is_inferred_from_the_csv(tmp_path):
   rows += run_rows('q_s16', 'samples', 'dtu', 11.0, ms=30.0, render=2.0,
                    **dict(quick, num_samples=16))
   rows += run_rows('q_mip', 'views', 'dtu', 9.0, ms=10.0, render=0.5, method='mipnerf', **quick)
-  study_report.write_report(rows, tmp_path)
+  report_text.write_report(rows, tmp_path)
   results = (tmp_path / 'results.md').read_text()
   assert 'num_samples 4, batch_size 64, net_width 8' in results and '(run q_base)' in results
-  d = study_report.DEFAULTS
+  d = report_data.DEFAULTS
   assert (f"num_samples {d['num_samples']} -> 4, batch_size {d['batch_size']} -> 64, "
           f"net_width {d['net_width']} -> 8") in results
   # ms 30 vs 20 -> +50 %; PSNR 11 - 10.
@@ -270,9 +273,24 @@ def test_the_occ_range_table_sets_scaled_m_beside_the_configs_m(tmp_path):
   rows = run_rows('d_base', 'views;occ', 'dtu', 14.0, depth=0.6)
   rows += run_rows('d_no_occ', 'occ', 'dtu', 14.5, depth=0.3, occ_reg_mult=0)
   rows += run_rows('d_m3', 'occ_range', 'dtu', 14.75, depth=0.25, occ_reg_range=3)
-  study_report.write_report(rows, tmp_path)
+  report_text.write_report(rows, tmp_path)
   results = (tmp_path / 'results.md').read_text()
   assert '| dtu | config (paper) M | 0.1000 | 0.6000 | 14.00 |' in results
   assert '| dtu | M = 3 | 0.1000 | 0.2500 | 14.75 |' in results
-  row = study_report.parse_row(rows[-1])
-  assert study_report.run_label(row, base=TEST_BASE) == 'M=3'
+  row = report_data.parse_row(rows[-1])
+  assert report_data.run_label(row, base=TEST_BASE) == 'M=3'
+
+
+def test_the_baselines_table_holds_full_and_object_metrics(tmp_path):
+  rows = run_rows('d_free', 'views;baselines', 'dtu', 14.0, object_psnr=16.0, object_ssim=0.7)
+  rows += run_rows('d_mip', 'views;baselines', 'dtu', 13.0, ms=50.0, method='mipnerf',
+                   object_psnr=15.5, object_ssim=0.65)
+  rows += run_rows('d_reg', 'regnerf;baselines', 'dtu', 10.0, ms=150.0, method='regnerf',
+                   object_psnr=9.0, object_ssim=0.4)
+  report_text.write_report(rows, tmp_path)
+  section = (tmp_path / 'results.md').read_text().split('## Baselines')[1].split('## ')[0]
+  # Scene, views, method, steps, ms/step, PSNR, SSIM, object PSNR, object SSIM, depth MAE.
+  assert [line for line in section.splitlines() if line.startswith('| dtu')] == [
+      '| dtu | 3 | mip-NeRF | 200 | 50.0 | 13.00 | 0.800 | 15.50 | 0.650 | 0.1000 |',
+      '| dtu | 3 | RegNeRF | 200 | 150.0 | 10.00 | 0.800 | 9.00 | 0.400 | 0.1000 |',
+      '| dtu | 3 | FreeNeRF | 200 | 60.0 | 14.00 | 0.800 | 16.00 | 0.700 | 0.1000 |']
