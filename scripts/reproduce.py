@@ -13,7 +13,8 @@ Runs go one after another, or one per GPU with --gpus N (CUDA_VISIBLE_DEVICES=i 
 subprocess). A second start skips finished runs (eval.py's metrics.json of the last step, or the
 runner's reproduce.done) and resumes interrupted ones (train.py restarts from its last
 checkpoint); failed runs are retried. A failed run is reported and the others go on. At the end
-scripts/make_tables.py writes OUT/tables/tables.{md,csv}; the exit status is 1 if a run failed.
+the tables of scripts/make_tables.py go to OUT/tables/tables.{md,csv}; the exit status is 1 if a
+run failed.
 Each run's output goes to OUT/{run}/reproduce.log. Data layout per dataset (docs/data.md; check a
 folder with python -m scripts.check_data):
   dtu      Config.data_dir = DATA/Rectified, Config.dtu_scan = N; eval.py also gets
@@ -37,7 +38,9 @@ import time
 from typing import Optional, Tuple
 
 from internal import data_check
-from scripts import run_status
+from internal import errors
+from internal import run_status
+from internal import tables
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 CONFIG_DIR = os.path.join(ROOT, 'configs')
@@ -47,7 +50,10 @@ PLAN_FILE = 'reproduce.json'
 
 @dataclasses.dataclass(frozen=True)
 class Run:
-  """One (scene, views, method): its gin file, folder and the two command lines."""
+  """One (scene, views, method) of a table.
+
+  Its gin file, its folder (Config.checkpoint_dir) and the argv of its train.py and eval.py.
+  """
   name: str
   dataset: str
   scene: str
@@ -61,7 +67,7 @@ class Run:
   #   a checkpoint of this step exists (it would only load the data and stop)
 
 
-def parse_args(argv):
+def make_parser():
   parser = argparse.ArgumentParser(prog='python -m scripts.reproduce', description=__doc__,
                                    formatter_class=argparse.RawDescriptionHelpFormatter)
   parser.add_argument('--dataset', choices=DATASETS,
@@ -92,7 +98,7 @@ def parse_args(argv):
                       help='print the table of runs (status, step, PSNR, ETA) and exit')
   parser.add_argument('--dry_run', action='store_true',
                       help='print the command lines of the runs still to do and exit')
-  return parser.parse_args(argv)
+  return parser
 
 
 def scene_name(dataset, scene):
@@ -381,12 +387,14 @@ def run_all(runs, gpus, say):
 
 
 def write_tables(out, tables_dir, say):
-  """scripts/make_tables.py on OUT; its errors are reported, not raised."""
-  from scripts import make_tables
+  """The tables of the runs in OUT (internal/tables.py); its errors are reported, not raised."""
   try:
-    make_tables.main([out, '--out', tables_dir])
-  except SystemExit as e:
-    say(f'tables not written: {e}')
+    paths, notes = tables.make_tables(out, tables_dir)
+  except errors.FreenerfError as e:
+    say(f'tables not written: error: {e}')
+    return
+  for line in notes + [f'wrote {path}' for path in paths]:
+    say(line)
 
 
 def _raise_interrupt(signum, frame):
@@ -407,7 +415,7 @@ def check_inputs(args):
 
 
 def main(argv=None):
-  args = load_plan(parse_args(sys.argv[1:] if argv is None else argv))
+  args = load_plan(make_parser().parse_args(sys.argv[1:] if argv is None else argv))
   if args.gpus < 0:
     sys.exit('error: --gpus must be 0 (one run at a time) or a GPU count')
   if args.data_dir is None:

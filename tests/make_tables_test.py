@@ -1,4 +1,5 @@
-"""scripts/make_tables.py: golden Markdown from real eval outputs, DTU scene bookkeeping."""
+"""internal/tables.py and scripts/make_tables.py: golden Markdown from real eval outputs, DTU scene
+bookkeeping."""
 import csv
 import json
 import os
@@ -6,6 +7,7 @@ import shutil
 
 import pytest
 
+from internal import tables
 from scripts import make_tables
 
 FIXTURES = os.path.join(os.path.dirname(os.path.abspath(__file__)), 'fixtures', 'tables')
@@ -75,11 +77,10 @@ def test_mixed_options_are_never_averaged_together(tmp_path):
   runs = tmp_path / 'runs'
   write_run(runs, 'a', 'scan8', 3, psnr=20.0, input_range='released')
   write_run(runs, 'b', 'scan8', 3, psnr=30.0, input_range='standard')
-  cells = make_tables.build_cells(make_tables.find_runs(str(runs)),
-                                  make_tables.load_paper_numbers())
+  cells = tables.build_cells(tables.find_runs(str(runs)), tables.load_paper_numbers())
   found = sorted((c.options[0], c.values['psnr']) for c in cells if c.scenes)
   assert found == [('released', 20.0), ('standard', 30.0)]
-  text = make_tables.markdown(cells, make_tables.load_paper_numbers())
+  text = tables.markdown(cells, tables.load_paper_numbers())
   assert '| freenerf | 3 | ours (lpips_input_range = released, ssim_window = uniform' in text
 
 

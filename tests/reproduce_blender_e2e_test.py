@@ -6,9 +6,9 @@ import shutil
 
 import pytest
 
+from internal import run_status
 from internal.synthetic import scenes
 from internal.synthetic import writers
-from scripts import run_status
 from tests.helpers.reproduce_runs import reproduce_main
 
 BINDINGS = ['Config.num_test_views = 2', 'Config.factor = 1']

@@ -1,4 +1,4 @@
-"""Tests of scripts/reproduce.py and scripts/run_status.py without training: the plan and its
+"""Tests of scripts/reproduce.py and internal/run_status.py without training: the plan and its
 bindings, dry runs, the status of run folders, and the scheduler on stand-in commands."""
 import json
 import os
@@ -9,12 +9,12 @@ import threading
 import pytest
 
 from internal import logging_utils
+from internal import run_status
 from scripts import reproduce
-from scripts import run_status
 
 
 def args(*extra):
-  return reproduce.parse_args(['--out', '/o', '--data_dir', '/d'] + list(extra))
+  return reproduce.make_parser().parse_args(['--out', '/o', '--data_dir', '/d'] + list(extra))
 
 
 def test_dtu_plan_order_names_and_bindings():
