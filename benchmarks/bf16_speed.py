@@ -1,19 +1,19 @@
 """bfloat16 matmul operands vs float32, timed side by side in one process (not a test).
 
-    python -m benchmarks.bf16_speed [--batch 1024] [--samples 64] [--steps 5] [--mlp-only]
-                                    [--with-autodiff] [--out FILE.json]
+    python -m benchmarks.bf16_speed [--batch 1024] [--samples 64] [--steps 5] [--mlp_only]
+                                    [--with_autodiff] [--out FILE.json]
 
 Variants (alternated step by step, so machine noise hits all alike):
   float32         MLP.matmul_dtype = 'float32' (the default);
   bfloat16        MLP.matmul_dtype = 'bfloat16' (models.bf16_operands_dot: bf16 operands in the
                   forward and input-gradient products, float32 accumulation everywhere);
-  bf16_autodiff   (--with-autodiff) the previous implementation: bf16 operands in the forward
-                  product only, the backward products left to autodiff (which upcasts to float32).
-With --mlp-only the bare MLP's forward + backward on the step's sample shapes is timed instead
+  bf16_autodiff   (--with_autodiff) bf16 operands in the forward product only, the backward
+                  products left to autodiff (which upcasts them to float32).
+With --mlp_only the bare MLP's forward + backward on the step's sample shapes is timed instead
 of the whole train step.
 """
 import argparse
-import json
+import sys
 import time
 
 import flax.linen as nn
@@ -21,13 +21,14 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from benchmarks import suite
+from benchmarks import common
 from internal import models
 from internal import train_utils
 
 
 def _autodiff_bf16_dense(features, matmul_dtype):
-  """The pre-custom-VJP bfloat16 layer (forward operands cast; autodiff does the rest)."""
+  """A bfloat16 layer without models.bf16_operands_dot's custom VJP (forward operands cast;
+  autodiff does the rest)."""
   def dot_general(lhs, rhs, dims, precision=None, preferred_element_type=None):
     del preferred_element_type
     return jax.lax.dot_general(lhs.astype(jnp.bfloat16), rhs.astype(jnp.bfloat16), dims,
@@ -42,11 +43,9 @@ def _build(variant, rays, samples, mlp_only):
   if variant == 'bf16_autodiff':
     models._dense = _autodiff_bf16_dense
   try:
-    config, model, batch = suite.build(rays, samples, {'matmul_dtype': dtype}, {})
+    config, model, batch = common.build(rays, samples, {'matmul_dtype': dtype}, {})
     batch = jax.device_put(batch)
-    state = train_utils.create_train_state(model, config,
-                                           jax.tree_util.tree_map(lambda x: x[:8], batch.rays))
-    state = state.replace(step=jnp.asarray(400, jnp.int32))
+    state = common.initial_state(model, config, batch.rays, step=400)
     if mlp_only:
       mlp = model.mlp
       point_dims, view_dims = len(model.point_band_ids()), len(model.view_band_ids())
@@ -104,19 +103,21 @@ def run(batch, samples, steps, mlp_only=False, with_autodiff=False):
   return result
 
 
-def main():
-  parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-  parser.add_argument('--batch', type=int, default=1024)
-  parser.add_argument('--samples', type=int, default=64)
-  parser.add_argument('--steps', type=int, default=5)
-  parser.add_argument('--mlp-only', action='store_true')
-  parser.add_argument('--with-autodiff', action='store_true')
-  parser.add_argument('--out', default=None)
-  args = parser.parse_args()
+def make_parser():
+  parser = argparse.ArgumentParser(prog='python -m benchmarks.bf16_speed', description=__doc__,
+                                   formatter_class=argparse.RawDescriptionHelpFormatter)
+  common.add_step_flags(parser, 'timed rounds (each times every variant once)')
+  parser.add_argument('--mlp_only', action='store_true',
+                      help="time the bare MLP's forward + backward instead of the train step")
+  parser.add_argument('--with_autodiff', action='store_true',
+                      help='also time the bf16_autodiff variant')
+  return parser
+
+
+def main(argv=None):
+  args = make_parser().parse_args(sys.argv[1:] if argv is None else argv)
   result = run(args.batch, args.samples, args.steps, args.mlp_only, args.with_autodiff)
-  if args.out:
-    with open(args.out, 'w') as f:
-      json.dump(result, f, indent=2)
+  common.save_json(result, args.out)
 
 
 if __name__ == '__main__':

@@ -10,18 +10,18 @@ LPIPS against a random target. Prints seconds and the process's peak resident me
 import argparse
 import json
 import resource
+import sys
 import time
 
-import jax
 import numpy as np
 
+from benchmarks import common
 from internal import camera
 from internal import configs
 from internal import image_metrics
 from internal import lpips
 from internal import models
 from internal import render_utils
-from internal import train_utils
 
 SIZES = {'dtu': (300, 400, 'cone'), 'llff': (378, 504, 'cylinder')}
 
@@ -42,18 +42,23 @@ def test_rays(dataset):
   return rays
 
 
-def main():
-  parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-  parser.add_argument('--dataset', choices=sorted(SIZES), default='dtu')
-  parser.add_argument('--chunk', type=int, default=4096)
-  parser.add_argument('--out', default=None)
-  args = parser.parse_args()
+def make_parser():
+  parser = argparse.ArgumentParser(prog='python -m benchmarks.eval_image', description=__doc__,
+                                   formatter_class=argparse.RawDescriptionHelpFormatter)
+  parser.add_argument('--dataset', choices=sorted(SIZES), default='dtu',
+                      help="the test image's size and ray shape: dtu or llff")
+  parser.add_argument('--chunk', type=int, default=4096, help='rays rendered at a time')
+  parser.add_argument('--out', default=None, help='also write the result to this JSON file')
+  return parser
+
+
+def main(argv=None):
+  args = make_parser().parse_args(sys.argv[1:] if argv is None else argv)
   h, w, ray_shape = SIZES[args.dataset]
   config = configs.load_config([], ['Config.max_steps = 44000', 'Config.white_background = False'])
   model = models.MipNerfModel(num_samples=128, ray_shape=ray_shape)
   rays = test_rays(args.dataset)
-  flat = jax.tree_util.tree_map(lambda x: x.reshape(-1, x.shape[-1])[:8], rays)
-  state = train_utils.create_train_state(model, config, flat)
+  state = common.initial_state(model, config, rays)
   render_fn = render_utils.make_render_fn(model, config)
   start = time.perf_counter()
   out = render_utils.render_image(render_fn, state.params, 44000, rays, args.chunk)
@@ -68,9 +73,7 @@ def main():
             'peak_rss_gb': resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20,
             'finite': bool(np.isfinite(out['rgb']).all()), 'lpips': metrics['lpips']}
   print(json.dumps(result, indent=2))
-  if args.out:
-    with open(args.out, 'w') as f:
-      json.dump(result, f, indent=2)
+  common.save_json(result, args.out)
 
 
 if __name__ == '__main__':

@@ -1,6 +1,7 @@
 """What bfloat16 matmul operands cost in accuracy (not a test): the demo trained twice.
 
-    python -m benchmarks.precision_accuracy [--steps 500] [--out FILE.json]
+    python -m benchmarks.precision_accuracy [--steps 500] [--run_dir runs/precision]
+                                            [--out FILE.json]
 
 Trains configs/demo.gin with MLP.matmul_dtype = 'float32' and 'bfloat16' for the same number of
 steps on the same generated scene, evaluates both, and prints test PSNR, SSIM, depth error and the
@@ -13,10 +14,13 @@ import subprocess
 import sys
 import time
 
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+from benchmarks import common
+
+ROOT = common.ROOT
 
 
 def run(script, bindings):
+  """Runs train.py or eval.py on configs/demo.gin with `bindings`; its wall seconds."""
   cmd = [sys.executable, os.path.join(ROOT, script), '--gin_configs',
          os.path.join(ROOT, 'configs', 'demo.gin'), '--gin_bindings'] + bindings
   start = time.time()
@@ -24,12 +28,19 @@ def run(script, bindings):
   return time.time() - start
 
 
-def main():
-  parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-  parser.add_argument('--steps', type=int, default=500)
-  parser.add_argument('--run-dir', default=os.path.join(ROOT, 'runs', 'precision'))
-  parser.add_argument('--out', default=None)
-  args = parser.parse_args()
+def make_parser():
+  parser = argparse.ArgumentParser(prog='python -m benchmarks.precision_accuracy',
+                                   description=__doc__,
+                                   formatter_class=argparse.RawDescriptionHelpFormatter)
+  parser.add_argument('--steps', type=int, default=500, help='training steps of each run')
+  parser.add_argument('--run_dir', default=os.path.join(ROOT, 'runs', 'precision'),
+                      help='folder of the two runs (RUN_DIR/float32, RUN_DIR/bfloat16)')
+  parser.add_argument('--out', default=None, help='also write the results to this JSON file')
+  return parser
+
+
+def main(argv=None):
+  args = make_parser().parse_args(sys.argv[1:] if argv is None else argv)
   results = {}
   for dtype in ('float32', 'bfloat16'):
     run_dir = os.path.join(args.run_dir, dtype)
@@ -46,9 +57,7 @@ def main():
   results['bf16_train_speedup'] = (results['float32']['train_seconds'] /
                                    results['bfloat16']['train_seconds'])
   print(json.dumps(results, indent=2))
-  if args.out:
-    with open(args.out, 'w') as f:
-      json.dump(results, f, indent=2)
+  common.save_json(results, args.out)
 
 
 if __name__ == '__main__':

@@ -10,6 +10,7 @@ a temporary folder.
 """
 import argparse
 import os
+import sys
 import tempfile
 
 import imageio.v3 as iio
@@ -108,10 +109,18 @@ def scene_rows(scene_dir):
        f"{scores['standard']:.4f} / {scores['released']:.4f}")
 
 
-def main():
-  parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-  parser.add_argument('--scene_dir', default=None, help='a generated DTU-layout scene')
-  args = parser.parse_args()
+def make_parser():
+  parser = argparse.ArgumentParser(prog='python -m benchmarks.release_differences',
+                                   description=__doc__,
+                                   formatter_class=argparse.RawDescriptionHelpFormatter)
+  parser.add_argument('--scene_dir', default=None,
+                      help='a generated DTU-layout scene (default: a 64-wide one in a temporary '
+                      'folder)')
+  return parser
+
+
+def main(argv=None):
+  args = make_parser().parse_args(sys.argv[1:] if argv is None else argv)
   alpha_rows()
   range_reduction_rows()
   frustum_rows()

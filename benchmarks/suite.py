@@ -1,7 +1,7 @@
 """The benchmark suite (not a test): train-step speed, memory and achieved FLOP/s per setting.
 
-    python -m benchmarks.suite [--quick] [--steps 3] [--settings NAME ...] [--no-bf16-pair]
-                               [--out-dir benchmarks/results]
+    python -m benchmarks.suite [--quick] [--steps 3] [--settings NAME ...] [--no_bf16_pair]
+                               [--no_render] [--merge] [--out_dir benchmarks/results]
 
 Writes suite.json and suite.md. Every measurement runs in its own subprocess, so peak memory
 (ru_maxrss) belongs to that setting alone; the machine's limit (dense float32 matmul rates) is
@@ -20,24 +20,7 @@ import time
 
 import numpy as np
 
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-
-# name: (rays, samples per level, model overrides, config overrides)
-SETTINGS = {
-    'paper_4096x128': (4096, 128, {}, {}),
-    'paper_4096x128_accum4': (4096, 128, {}, {'grad_accum_steps': 4}),
-    'paper_4096x128_accum8': (4096, 128, {}, {'grad_accum_steps': 8}),
-    'ablation_1024x128': (1024, 128, {}, {}),
-    'release_ref_1024x64': (1024, 64, {}, {}),
-    'release_ref_1024x64_mipnerf': (1024, 64, {}, {'freq_reg': False, 'occ_reg_mult': 0.0}),
-    'release_ref_1024x64_bf16': (1024, 64, {'matmul_dtype': 'bfloat16'}, {}),
-    'release_ref_1024x64_remat': (1024, 64, {'remat': True}, {}),
-    'demo_cpu': (1024, 32, {'net_depth': 4, 'net_width': 128, 'skip_layer': 2,
-                            'net_width_condition': 64, 'max_deg_point': 10}, {}),
-}
-QUICK = {'release_ref_1024x64': (256, 16, {}, {}),
-         'release_ref_1024x64_mipnerf': (256, 16, {}, {'freq_reg': False, 'occ_reg_mult': 0.0})}
-MODEL_KEYS = ('max_deg_point',)  # overrides that belong to MipNerfModel, not MLP
+from benchmarks import common
 
 
 def mlp_macs_per_sample(mlp, point_dims, view_dims):
@@ -55,41 +38,15 @@ def mlp_macs_per_sample(mlp, point_dims, view_dims):
   return macs + width_in * mlp.num_rgb_channels
 
 
-def build(rays, samples, model_overrides, config_overrides):
-  """(config, model, batch) of one setting; FreeNeRF ('paper' mask mid-schedule) by default."""
-  from benchmarks.train_step import random_batch
-  from internal import configs
-  from internal import models
-  bindings = ['Config.max_steps = 1000', "Config.freq_reg_mode = 'paper'"]
-  bindings += [f'Config.{k} = {v!r}' for k, v in config_overrides.items()]
-  config = configs.load_config([], bindings)
-  mlp_kwargs = {k: v for k, v in model_overrides.items() if k not in MODEL_KEYS + ('remat',)}
-  model_kwargs = {k: v for k, v in model_overrides.items() if k in MODEL_KEYS + ('remat',)}
-  model = models.MipNerfModel(num_samples=samples, mlp=models.MLP(**mlp_kwargs), **model_kwargs)
-  return config, model, random_batch(rays)
-
-
-def time_calls(fn, num_calls):
-  times = []
-  for _ in range(num_calls):
-    start = time.perf_counter()
-    fn()
-    times.append(time.perf_counter() - start)
-  return float(np.median(times))
-
-
 def measure_step(name, steps, quick=False):
   """One setting in this process: step time, the MLP-only time of the same shapes, peak memory.
   `quick` takes the QUICK (tiny) shapes of the setting."""
   import jax
-  import jax.numpy as jnp
   from internal import train_utils
-  rays, samples, model_over, config_over = (QUICK if quick else SETTINGS)[name]
-  config, model, batch = build(rays, samples, model_over, config_over)
+  rays, samples, model_over, config_over = (common.QUICK if quick else common.SETTINGS)[name]
+  config, model, batch = common.build(rays, samples, model_over, config_over)
   batch = jax.device_put(batch)
-  state = train_utils.create_train_state(model, config,
-                                         jax.tree_util.tree_map(lambda x: x[:8], batch.rays))
-  state = state.replace(step=jnp.asarray(400, jnp.int32))
+  state = common.initial_state(model, config, batch.rays, step=400)
   step_fn = jax.jit(train_utils.make_train_step(model, config), donate_argnums=0)
   holder = {'state': state}
 
@@ -97,7 +54,7 @@ def measure_step(name, steps, quick=False):
     holder['state'], stats = step_fn(holder['state'], batch)
     jax.block_until_ready(stats['loss'])
   one_step()  # compile
-  step_s = time_calls(one_step, steps)
+  step_s = common.time_calls(one_step, steps)
   peak_gb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20  # before the MLP-only run
   mlp = model.mlp
   point_dims, view_dims = len(model.point_band_ids()), len(model.view_band_ids())
@@ -128,7 +85,7 @@ def measure_mlp_only(mlp, params, rays, samples, levels, point_dims, view_dims, 
     return total
   grad_fn = jax.jit(jax.grad(loss))
   jax.block_until_ready(grad_fn(params))
-  return time_calls(lambda: jax.block_until_ready(grad_fn(params)), steps)
+  return common.time_calls(lambda: jax.block_until_ready(grad_fn(params)), steps)
 
 
 def measure_matmul(repeats=5):
@@ -142,7 +99,7 @@ def measure_matmul(repeats=5):
     b = jax.random.normal(jax.random.key(2), (k, n))
     f = jax.jit(jnp.matmul)
     jax.block_until_ready(f(a, b))
-    seconds = time_calls(lambda: jax.block_until_ready(f(a, b)), repeats)
+    seconds = common.time_calls(lambda: jax.block_until_ready(f(a, b)), repeats)
     out[name + '_gflops'] = 2 * m * k * n / seconds / 1e9
   return out
 
@@ -151,14 +108,13 @@ def measure_render(chunk=4096):
   """Eval rays/s of the paper model (2 x 128 samples) at the chunk size."""
   import jax
   from internal import render_utils
-  from internal import train_utils
-  config, model, batch = build(chunk, 128, {}, {})
-  state = train_utils.create_train_state(model, config,
-                                         jax.tree_util.tree_map(lambda x: x[:8], batch.rays))
+  config, model, batch = common.build(chunk, 128, {}, {})
+  state = common.initial_state(model, config, batch.rays)
   render = render_utils.make_render_fn(model, config)
   rays = jax.device_put(batch.rays)
   jax.block_until_ready(render(state.params, 1000, rays))
-  seconds = time_calls(lambda: jax.block_until_ready(render(state.params, 1000, rays)), 3)
+  seconds = common.time_calls(lambda: jax.block_until_ready(render(state.params, 1000, rays)),
+                             3)
   return {'render_chunk': chunk, 'render_rays_per_s': chunk / seconds,
           'peak_rss_gb': resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20}
 
@@ -166,14 +122,14 @@ def measure_render(chunk=4096):
 def measure_bf16_pair(steps):
   """float32 and bfloat16 train steps at 1024 x 64, alternated in this process (less noisy than
   the ratio of two settings measured in different processes)."""
-  from benchmarks import bf16_speed
+  from benchmarks import bf16_speed  # jax and flax in the child process only
   return bf16_speed.run(1024, 64, max(steps, 3), mlp_only=False, with_autodiff=False)
 
 
 def run_child(args):
   """Runs one measurement in a fresh process and returns its JSON."""
   cmd = [sys.executable, '-m', 'benchmarks.suite'] + args
-  result = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True)
+  result = subprocess.run(cmd, cwd=common.ROOT, capture_output=True, text=True)
   if result.returncode:
     raise RuntimeError(f'{" ".join(args)} failed:\n{result.stderr[-2000:]}')
   return json.loads(result.stdout.strip().splitlines()[-1])
@@ -186,8 +142,8 @@ def machine_info():
     with open('/proc/cpuinfo') as f:
       names = [line.split(':', 1)[1].strip() for line in f if line.startswith('model name')]
     cpu = names[0] if names else cpu
-  commit = subprocess.run(['git', 'rev-parse', '--short', 'HEAD'], cwd=ROOT, capture_output=True,
-                          text=True).stdout.strip()
+  commit = subprocess.run(['git', 'rev-parse', '--short', 'HEAD'], cwd=common.ROOT,
+                          capture_output=True, text=True).stdout.strip()
   return {'cpu': cpu, 'cores': os.cpu_count(), 'devices': [str(d) for d in jax.devices()],
           'jax': jax.__version__, 'commit': commit, 'date': time.strftime('%Y-%m-%d %H:%M')}
 
@@ -242,32 +198,41 @@ def derived(steps, render, bf16_pair=None):
   return out
 
 
-def main():
-  parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+def make_parser():
+  parser = argparse.ArgumentParser(prog='python -m benchmarks.suite', description=__doc__,
+                                   formatter_class=argparse.RawDescriptionHelpFormatter)
   parser.add_argument('--quick', action='store_true', help='two tiny settings (smoke check)')
   parser.add_argument('--steps', type=int, default=3, help='timed steps per setting')
-  parser.add_argument('--out-dir', default=os.path.join(ROOT, 'benchmarks', 'results'))
-  parser.add_argument('--settings', nargs='+', choices=list(SETTINGS), default=None,
+  parser.add_argument('--out_dir', default=os.path.join(common.ROOT, 'benchmarks', 'results'),
+                      help='where suite.json and suite.md go (default benchmarks/results)')
+  parser.add_argument('--settings', nargs='+', choices=list(common.SETTINGS), default=None,
                       help='only these settings (default: all); e.g. the paper setting with '
                            'gradient accumulation: --settings paper_4096x128_accum4 '
-                           'paper_4096x128_accum8 --steps 2 --out-dir /tmp/accum')
-  parser.add_argument('--no-bf16-pair', action='store_true',
+                           'paper_4096x128_accum8 --steps 2 --out_dir /tmp/accum')
+  parser.add_argument('--no_bf16_pair', action='store_true',
                       help='skip the side-by-side float32 / bfloat16 step timing')
-  parser.add_argument('--no-render', action='store_true', help='skip the eval render rate')
+  parser.add_argument('--no_render', action='store_true', help='skip the eval render rate')
   parser.add_argument('--merge', action='store_true',
-                      help="merge into out-dir's suite.json: replace its rows of the settings "
+                      help="merge into out_dir's suite.json: replace its rows of the settings "
                            'measured now (each row keeps the date and limits of its run)')
-  parser.add_argument('--child', nargs='+', help=argparse.SUPPRESS)
-  args = parser.parse_args()
-  if args.child:
-    kind = args.child[0]
-    result = {'step': lambda: measure_step(args.child[1], int(args.child[2]),
-                                           args.child[3:] == ['quick']),
-              'matmul': measure_matmul, 'render': measure_render,
-              'bf16pair': lambda: measure_bf16_pair(int(args.child[1]))}[kind]()
-    print(json.dumps(result))
-    return
-  names = list(QUICK) if args.quick else (args.settings or list(SETTINGS))
+  parser.add_argument('--child', nargs='+', help=argparse.SUPPRESS)  # One measurement, as JSON.
+  return parser
+
+
+def child_measurement(child):
+  """The measurement a child process makes: ['step', name, steps(, 'quick')], ['matmul'],
+  ['render'] or ['bf16pair', steps]."""
+  kind = child[0]
+  if kind == 'step':
+    return measure_step(child[1], int(child[2]), child[3:] == ['quick'])
+  if kind == 'bf16pair':
+    return measure_bf16_pair(int(child[1]))
+  return {'matmul': measure_matmul, 'render': measure_render}[kind]()
+
+
+def measure_all(args):
+  """Every measurement of this run, each in its own child process: the suite's result dict."""
+  names = list(common.QUICK) if args.quick else (args.settings or list(common.SETTINGS))
   steps_arg = '1' if args.quick else str(args.steps)
   result = {'machine': machine_info(), 'limits': run_child(['--child', 'matmul'])}
   if not args.quick and not args.no_bf16_pair:
@@ -281,23 +246,41 @@ def main():
   for row in result['steps']:
     row['run'] = {'date': result['machine']['date'], 'commit': result['machine']['commit'],
                   'limits': result['limits']}
-  skip_render = args.quick or args.no_render
-  result['render'] = run_child(['--child', 'render']) if not skip_render else {
+  result['render'] = run_child(['--child', 'render']) if not skipped_render(args) else {
       'render_rays_per_s': float('nan')}
+  return result
+
+
+def skipped_render(args):
+  return args.quick or args.no_render
+
+
+def merge_into(result, old, keep_render):
+  """`result` with its step rows merged into the earlier suite.json `old` (rows of the settings
+  measured now replaced, each row keeping the date and limits of its run)."""
+  new_rows = {r['setting']: r for r in result['steps']}
+  for row in old['steps']:
+    row.setdefault('run', {'date': old['machine']['date'], 'commit': old['machine']['commit'],
+                           'limits': old['limits']})
+  merged = [new_rows.pop(r['setting'], r) for r in old['steps']] + list(new_rows.values())
+  if keep_render:
+    result['render'] = old['render']
+  if 'bf16_pair' not in result and 'bf16_pair' in old:
+    result['bf16_pair'] = old['bf16_pair']
+  result['merged_into'] = {'machine': old['machine'], 'limits': old['limits']}
+  result['machine'], result['limits'], result['steps'] = old['machine'], old['limits'], merged
+  return result
+
+
+def main(argv=None):
+  args = make_parser().parse_args(sys.argv[1:] if argv is None else argv)
+  if args.child:
+    print(json.dumps(child_measurement(args.child)))
+    return
+  result = measure_all(args)
   if args.merge:
     with open(os.path.join(args.out_dir, 'suite.json')) as f:
-      old = json.load(f)
-    new_rows = {r['setting']: r for r in result['steps']}
-    for row in old['steps']:
-      row.setdefault('run', {'date': old['machine']['date'], 'commit': old['machine']['commit'],
-                             'limits': old['limits']})
-    merged = [new_rows.pop(r['setting'], r) for r in old['steps']] + list(new_rows.values())
-    if skip_render:
-      result['render'] = old['render']
-    if 'bf16_pair' not in result and 'bf16_pair' in old:
-      result['bf16_pair'] = old['bf16_pair']
-    result['merged_into'] = {'machine': old['machine'], 'limits': old['limits']}
-    result['machine'], result['limits'], result['steps'] = old['machine'], old['limits'], merged
+      result = merge_into(result, json.load(f), keep_render=skipped_render(args))
   result['derived'] = derived(result['steps'], result['render'], result.get('bf16_pair'))
   os.makedirs(args.out_dir, exist_ok=True)
   with open(os.path.join(args.out_dir, 'suite.json'), 'w') as f:

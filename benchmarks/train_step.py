@@ -7,39 +7,24 @@ FreeNeRF here = frequency mask ('paper' mode, mid-schedule) + L_occ; mip-NeRF = 
 no L_occ. The two steps are timed alternately in one process so machine noise hits both alike.
 """
 import argparse
-import json
 import platform
+import sys
 import time
 
 import jax
 import numpy as np
 
+from benchmarks import common
 from internal import configs
 from internal import models
 from internal import train_utils
-from internal.rays import Batch, Rays
-
-
-def random_batch(num_rays, seed=0):
-  """Rays through a unit-scale scene from a sphere of radius 4 (Blender-like), random colours."""
-  rng = np.random.default_rng(seed)
-  target = rng.normal(size=(num_rays, 3)) * 0.3
-  origins = rng.normal(size=(num_rays, 3))
-  origins = 4 * origins / np.linalg.norm(origins, axis=-1, keepdims=True)
-  directions = target - origins
-  directions /= np.linalg.norm(directions, axis=-1, keepdims=True)
-  ones = np.ones((num_rays, 1), np.float32)
-  rays = Rays(origins=origins.astype(np.float32), directions=directions.astype(np.float32),
-              viewdirs=directions.astype(np.float32), radii=ones * 0.002, near=ones * 2.0,
-              far=ones * 6.0, lossmult=ones)
-  return Batch(rays=rays, rgb=rng.uniform(size=(num_rays, 3)).astype(np.float32))
 
 
 def build_step(bindings, num_samples, batch):
+  """(jitted train step, initial state) of the paper model with `bindings`."""
   config = configs.load_config([], bindings)
   model = models.MipNerfModel(num_samples=num_samples)
-  state = train_utils.create_train_state(model, config,
-                                         jax.tree_util.tree_map(lambda x: x[:8], batch.rays))
+  state = common.initial_state(model, config, batch.rays)
   step = jax.jit(train_utils.make_train_step(model, config), donate_argnums=0)
   return step, state
 
@@ -56,16 +41,18 @@ def time_steps(steps, states, batch, num_steps):
   return times
 
 
-def main():
-  parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-  parser.add_argument('--batch', type=int, default=1024)
-  parser.add_argument('--samples', type=int, default=64)
-  parser.add_argument('--steps', type=int, default=5)
-  parser.add_argument('--out', default=None)
+def make_parser():
+  parser = argparse.ArgumentParser(prog='python -m benchmarks.train_step', description=__doc__,
+                                   formatter_class=argparse.RawDescriptionHelpFormatter)
+  common.add_step_flags(parser, 'timed steps per variant')
   parser.add_argument('--attribute', action='store_true',
                       help='also time the frequency mask alone and L_occ alone')
-  args = parser.parse_args()
-  batch = jax.device_put(random_batch(args.batch))
+  return parser
+
+
+def main(argv=None):
+  args = make_parser().parse_args(sys.argv[1:] if argv is None else argv)
+  batch = jax.device_put(common.random_batch(args.batch))
   common = ['Config.max_steps=1000', 'Config.freq_reg_mode="paper"']
   variants = {
       'mipnerf': common + ['Config.freq_reg=False', 'Config.occ_reg_mult=0.0'],
@@ -93,9 +80,7 @@ def main():
   result['freenerf_over_mipnerf'] = (result['freenerf']['ms_per_step'] /
                                      result['mipnerf']['ms_per_step'])
   print(f"FreeNeRF / mip-NeRF step time: {result['freenerf_over_mipnerf']:.4f}")
-  if args.out:
-    with open(args.out, 'w') as f:
-      json.dump(result, f, indent=2)
+  common.save_json(result, args.out)
 
 
 if __name__ == '__main__':

@@ -3,7 +3,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from benchmarks.train_step import random_batch
+from benchmarks.common import random_batch
 from internal import configs
 from internal import losses
 from internal import models

@@ -14,7 +14,7 @@ import sys
 import jax
 import numpy as np
 
-from benchmarks.train_step import random_batch
+from benchmarks.common import random_batch
 from internal import checkpoints
 from internal import configs
 from internal import models
