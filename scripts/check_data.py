@@ -15,7 +15,7 @@ from internal import data_check
 from internal import datasets
 
 
-def parse_args(argv):
+def make_parser():
   parser = argparse.ArgumentParser(prog='python -m scripts.check_data', description=__doc__,
                                    formatter_class=argparse.RawDescriptionHelpFormatter)
   parser.add_argument('data_dir', help='the dataset root (or one LLFF / Blender scene folder)')
@@ -28,11 +28,11 @@ def parse_args(argv):
   parser.add_argument('--factor', type=int, default=None,
                       help='image downsampling factor (default: the paper configs\': DTU 4, '
                       'LLFF 8, Blender 2)')
-  return parser.parse_args(argv)
+  return parser
 
 
 def main(argv=None):
-  args = parse_args(sys.argv[1:] if argv is None else argv)
+  args = make_parser().parse_args(sys.argv[1:] if argv is None else argv)
   if not os.path.isdir(args.data_dir):
     sys.exit(f'error: {args.data_dir} is not a folder; pass the dataset root (docs/data.md)')
   try:

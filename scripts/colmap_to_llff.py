@@ -19,7 +19,7 @@ from internal import colmap_llff
 from internal import llff
 
 
-def parse_args(argv):
+def make_parser():
   parser = argparse.ArgumentParser(prog='python -m scripts.colmap_to_llff', description=__doc__,
                                    formatter_class=argparse.RawDescriptionHelpFormatter)
   parser.add_argument('--colmap_dir', required=True,
@@ -30,7 +30,7 @@ def parse_args(argv):
                       help='the image folder to check the names against (default OUT/images)')
   parser.add_argument('--overwrite', action='store_true',
                       help='replace an existing OUT/poses_bounds.npy')
-  return parser.parse_args(argv)
+  return parser
 
 
 def folder_warnings(folder, names):
@@ -72,7 +72,7 @@ def summary(model, conversion, path):
 
 
 def main(argv=None):
-  args = parse_args(sys.argv[1:] if argv is None else argv)
+  args = make_parser().parse_args(sys.argv[1:] if argv is None else argv)
   path = os.path.join(args.out, 'poses_bounds.npy')
   if os.path.exists(path) and not args.overwrite:
     sys.exit(f'error: {path} exists; pass --overwrite to replace it')

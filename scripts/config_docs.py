@@ -12,7 +12,7 @@ import sys
 from internal import config_docs
 
 
-def parse_args(argv):
+def make_parser():
   parser = argparse.ArgumentParser(prog='python -m scripts.config_docs', description=__doc__,
                                    formatter_class=argparse.RawDescriptionHelpFormatter)
   action = parser.add_mutually_exclusive_group()
@@ -23,11 +23,11 @@ def parse_args(argv):
                       help='print the paper configs (file, dataset, views, method, steps)')
   parser.add_argument('--path', default=config_docs.DOC_PATH,
                       help='the Markdown file (default docs/configs.md)')
-  return parser.parse_args(argv)
+  return parser
 
 
 def main(argv=None):
-  args = parse_args(sys.argv[1:] if argv is None else argv)
+  args = make_parser().parse_args(sys.argv[1:] if argv is None else argv)
   if args.list:
     print(config_docs.list_text())
     return 0

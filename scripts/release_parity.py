@@ -34,7 +34,7 @@ SCALE = [
 ]
 
 
-def parse_args(argv):
+def make_parser():
   parser = argparse.ArgumentParser(prog='python -m scripts.release_parity', description=__doc__,
                                    formatter_class=argparse.RawDescriptionHelpFormatter)
   parser.add_argument('--out', default='runs/parity', help='output folder (runs, results)')
@@ -49,7 +49,7 @@ def parse_args(argv):
   parser.add_argument('--status', action='store_true', help='print the table and exit')
   parser.add_argument('--background', action='store_true',
                       help='run detached, logging to OUT/parity.log')
-  return parser.parse_args(argv)
+  return parser
 
 
 def run_bindings(scene_dir, run_dir, seed):
@@ -137,7 +137,7 @@ def write_table(out, release_path):
 
 
 def main(argv=None):
-  args = parse_args(sys.argv[1:] if argv is None else argv)
+  args = make_parser().parse_args(sys.argv[1:] if argv is None else argv)
   out = os.path.abspath(args.out)
   os.makedirs(out, exist_ok=True)
   if args.status:

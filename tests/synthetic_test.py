@@ -268,8 +268,8 @@ def test_blender_writer_rejects_unsuitable_scenes(tmp_path):
 
 
 def test_command_line_prints_one_line_per_split(tmp_path, capsys):
-  cli.main(['--out', str(tmp_path), '--scene', 'shiny', '--res', '8', '--num-train', '2',
-            '--num-val', '1', '--num-test', '1'])
+  cli.main(['--out', str(tmp_path), '--scene', 'shiny', '--res', '8', '--num_train', '2',
+            '--num_val', '1', '--num_test', '1'])
   lines = capsys.readouterr().out.strip().splitlines()
   assert [line.split(':')[0] for line in lines] == ['train', 'val', 'test']
   assert (tmp_path / 'train' / 'r_1.png').exists()
@@ -366,7 +366,7 @@ def test_dtu_and_llff_writers_reject_unsuitable_inputs(tmp_path):
 
 @pytest.mark.parametrize('fmt, expected', [('dtu', ['scan8']), ('llff', ['images', 'images_4'])])
 def test_command_line_writes_dtu_and_llff(tmp_path, capsys, fmt, expected):
-  args = ['--out', str(tmp_path), '--format', fmt, '--res', '16', '--num-views', '9']
+  args = ['--out', str(tmp_path), '--format', fmt, '--res', '16', '--num_views', '9']
   cli.main(args + (['--factors', '4'] if fmt == 'llff' else []))
   lines = capsys.readouterr().out.strip().splitlines()
   assert [line.split(':')[0] for line in lines] == expected

@@ -13,27 +13,28 @@ from internal.synthetic import writers
 DEFAULT_SCENES = {'blender': 'spheres', 'dtu': 'table', 'llff': 'forward'}
 
 
-def parse_args(argv):
-  """Command-line arguments -> argparse.Namespace."""
-  parser = argparse.ArgumentParser(prog='python -m internal.synthetic', description=__doc__)
+def make_parser():
+  parser = argparse.ArgumentParser(prog='python -m internal.synthetic', description=__doc__,
+                                   formatter_class=argparse.RawDescriptionHelpFormatter)
   parser.add_argument('--out', required=True, help='output folder (created if missing)')
   parser.add_argument('--scene', default=None, choices=sorted(scenes.SCENES),
                       help='default: spheres (blender), table (dtu), forward (llff)')
   parser.add_argument('--res', type=int, default=64,
                       help='image width in pixels (Blender: also the height; DTU/LLFF: height '
                       '3/4 of it)')
-  parser.add_argument('--format', default='blender', choices=sorted(writers.WRITERS))
+  parser.add_argument('--format', default='blender', choices=sorted(writers.WRITERS),
+                      help='the on-disk layout: blender, dtu or llff')
   parser.add_argument('--seed', type=int, default=0, help='seed of the random camera poses')
-  parser.add_argument('--num-train', type=int, default=100,
+  parser.add_argument('--num_train', type=int, default=100,
                       help='blender: train views (>= 94 for few-shot)')
-  parser.add_argument('--num-val', type=int, default=4, help='blender: validation views')
-  parser.add_argument('--num-test', type=int, default=25, help='blender: test views (a path)')
-  parser.add_argument('--num-views', type=int, default=None,
+  parser.add_argument('--num_val', type=int, default=4, help='blender: validation views')
+  parser.add_argument('--num_test', type=int, default=25, help='blender: test views (a path)')
+  parser.add_argument('--num_views', type=int, default=None,
                       help='dtu: views of the scan (default 49); llff: views (default 24)')
   parser.add_argument('--scan', type=int, default=8, help='dtu: scan number')
   parser.add_argument('--factors', type=int, nargs='+', default=[8],
                       help='llff: downsampling factors of the images_{f}/ folders')
-  return parser.parse_args(argv)
+  return parser
 
 
 def writer_options(args):
@@ -49,7 +50,7 @@ def writer_options(args):
 
 
 def main(argv=None):
-  args = parse_args(sys.argv[1:] if argv is None else argv)
+  args = make_parser().parse_args(sys.argv[1:] if argv is None else argv)
   scene = scenes.get_scene(args.scene or DEFAULT_SCENES.get(args.format, 'spheres'))
   summaries = writers.write_scene(scene, args.out, args.res, fmt=args.format, seed=args.seed,
                                   **writer_options(args))
