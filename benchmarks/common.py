@@ -30,6 +30,21 @@ QUICK = {'release_ref_1024x64': (256, 16, {}, {}),
 MODEL_KEYS = ('max_deg_point', 'remat')  # overrides that belong to MipNerfModel, not MLP
 
 
+def mlp_macs_per_sample(mlp, point_dims, view_dims):
+  """Multiply-adds of one MLP evaluation (trunk with skip, density, bottleneck, view branch)."""
+  macs, width_in = 0, point_dims
+  for i in range(mlp.net_depth):
+    macs += width_in * mlp.net_width
+    width_in = mlp.net_width + (point_dims if i % mlp.skip_layer == 0 and i > 0 else 0)
+  macs += width_in  # density head
+  macs += width_in * mlp.net_width  # bottleneck
+  width_in = mlp.net_width + view_dims
+  for _ in range(mlp.net_depth_condition):
+    macs += width_in * mlp.net_width_condition
+    width_in = mlp.net_width_condition
+  return macs + width_in * mlp.num_rgb_channels
+
+
 def random_batch(num_rays, seed=0):
   """Rays through a unit-scale scene from a sphere of radius 4 (Blender-like), random colours."""
   from internal.rays import Batch, Rays

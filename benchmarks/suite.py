@@ -21,21 +21,7 @@ import time
 import numpy as np
 
 from benchmarks import common
-
-
-def mlp_macs_per_sample(mlp, point_dims, view_dims):
-  """Multiply-adds of one MLP evaluation (trunk with skip, density, bottleneck, view branch)."""
-  macs, width_in = 0, point_dims
-  for i in range(mlp.net_depth):
-    macs += width_in * mlp.net_width
-    width_in = mlp.net_width + (point_dims if i % mlp.skip_layer == 0 and i > 0 else 0)
-  macs += width_in  # density head
-  macs += width_in * mlp.net_width  # bottleneck
-  width_in = mlp.net_width + view_dims
-  for _ in range(mlp.net_depth_condition):
-    macs += width_in * mlp.net_width_condition
-    width_in = mlp.net_width_condition
-  return macs + width_in * mlp.num_rgb_channels
+from benchmarks import paper_costs
 
 
 def measure_step(name, steps, quick=False):
@@ -59,7 +45,7 @@ def measure_step(name, steps, quick=False):
   mlp = model.mlp
   point_dims, view_dims = len(model.point_band_ids()), len(model.view_band_ids())
   samples_per_step = rays * samples * model.num_levels
-  flops = 2 * 3 * mlp_macs_per_sample(mlp, point_dims, view_dims) * samples_per_step
+  flops = 2 * 3 * common.mlp_macs_per_sample(mlp, point_dims, view_dims) * samples_per_step
   mlp_s = measure_mlp_only(mlp, holder['state'].params['net'], rays, samples, model.num_levels,
                            point_dims, view_dims, steps)
   return {'setting': name, 'rays': rays, 'samples_per_level': samples, 'levels': model.num_levels,
@@ -215,6 +201,14 @@ def make_parser():
   parser.add_argument('--merge', action='store_true',
                       help="merge into out_dir's suite.json: replace its rows of the settings "
                            'measured now (each row keeps the date and limits of its run)')
+  parser.add_argument('--projected', action='store_true',
+                      help='instead: the train step of every paper config measured here and the '
+                           'projected wall time of its whole run (benchmarks/paper_costs.py); '
+                           'writes paper_costs.json and paper_costs.md into out_dir')
+  parser.add_argument('--configs', nargs='+', default=None,
+                      help='with --projected: only these paper configs (default: all)')
+  parser.add_argument('--gpu_tflops', type=float, default=20.0,
+                      help='with --projected: the achieved GPU rate the FLOP projection assumes')
   parser.add_argument('--child', nargs='+', help=argparse.SUPPRESS)  # One measurement, as JSON.
   return parser
 
@@ -272,10 +266,28 @@ def merge_into(result, old, keep_render):
   return result
 
 
+def write_projected(args):
+  """--projected: the paper configs' cost table, printed and written to out_dir."""
+  rows = paper_costs.projected(args.configs, args.steps, args.gpu_tflops,
+                               progress=lambda m: print(m, flush=True))
+  machine = machine_info()
+  text = paper_costs.markdown(rows, f"{machine['cpu']}, {machine['cores']} CPU cores, "
+                                    f"{', '.join(machine['devices'])}, JAX {machine['jax']}, {machine['date']}")
+  os.makedirs(args.out_dir, exist_ok=True)
+  with open(os.path.join(args.out_dir, 'paper_costs.json'), 'w') as f:
+    json.dump({'machine': machine, 'rows': rows}, f, indent=2)
+  with open(os.path.join(args.out_dir, 'paper_costs.md'), 'w') as f:
+    f.write(text)
+  print(text)
+
+
 def main(argv=None):
   args = make_parser().parse_args(sys.argv[1:] if argv is None else argv)
   if args.child:
     print(json.dumps(child_measurement(args.child)))
+    return
+  if args.projected:
+    write_projected(args)
     return
   result = measure_all(args)
   if args.merge:
