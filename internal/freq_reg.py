@@ -24,6 +24,8 @@ masks are clipped to [1e-8, 1 - 1e-8] (the upper clip rounds to 1.0 in float32, 
 release; the same clip for all of them so that they compare on equal footing); from t >= T on
 they are all ones. The raw input (band id -1) is always visible.
 Everything is jnp on a traced `step`, so the mask changes every step without recompiling.
+`frequency_masks` reads a Config and a model's band layout; the training step and the renderers
+both take their masks from it.
 """
 import numpy as np
 import jax.numpy as jnp
@@ -128,3 +130,34 @@ def encoding_mask(step, end_step, band_ids, mode='paper', fixed_ratio=None):
       raise ValueError(f"freq_reg_mode='fixed' needs freq_reg_fixed_ratio in [0, 1], got {fixed_ratio}.")
     return jnp.asarray(np.arange(size) < int(size * fixed_ratio), jnp.float32)
   raise ValueError(f'Unknown freq_reg_mode {mode!r}; use one of {MODES}.')
+
+
+def frequency_reg_end(config):
+  """T_reg in steps, from the config's step count or ratio."""
+  return regularization_end(config.max_steps, config.freq_reg_end_steps, config.freq_reg_end_ratio)
+
+
+def frequency_front(config, step):
+  """Fraction of the frequency schedule done at `step` (1 when freq_reg is off), for logging."""
+  if not config.freq_reg or config.freq_reg_mode == 'fixed':
+    return jnp.ones((), jnp.float32)
+  return jnp.clip(jnp.asarray(step, jnp.float32) / max(frequency_reg_end(config), 1), 0.0, 1.0)
+
+
+def frequency_masks(config, model, step):
+  """Point and view-direction masks of a model at training `step` (all ones when freq_reg is off).
+
+  Args:
+    config: a Config.
+    model: the MipNerfModel or NerfModel (for its encodings' band layout).
+    step: scalar, python int or traced.
+
+  Returns:
+    (point_mask [D_point], view_mask [D_view]) float32.
+  """
+  point_ids, view_ids = np.asarray(model.point_band_ids()), np.asarray(model.view_band_ids())
+  if not config.freq_reg:
+    return jnp.ones(point_ids.shape, jnp.float32), jnp.ones(view_ids.shape, jnp.float32)
+  end = frequency_reg_end(config)
+  make = lambda ids: encoding_mask(step, end, ids, config.freq_reg_mode, config.freq_reg_fixed_ratio)
+  return make(point_ids), make(view_ids)

@@ -7,9 +7,9 @@ import numpy as np
 import tqdm
 
 from internal import datasets
+from internal import freq_reg
 from internal import parallel
 from internal import rendering
-from internal import train_utils
 
 # Per-ray outputs kept when rendering images; per-sample arrays are dropped inside the jit.
 IMAGE_KEYS = ('rgb', 'acc', 'distance', 'distance_median', 'normals')
@@ -25,7 +25,7 @@ def make_render_fn(model, config, compute_normals=False, mesh=None, near_fractio
   first fraction f of the coarse level's [near, far] (see rendering.near_weight).
   """
   def render(params, step, rays):
-    point_mask, view_mask = train_utils.frequency_masks(config, model, step)
+    point_mask, view_mask = freq_reg.frequency_masks(config, model, step)
     outputs = model.apply({'params': params}, jax.random.key(0), rays, randomized=False,
                           white_background=config.white_background, point_mask=point_mask,
                           view_mask=view_mask, compute_normals=compute_normals)

@@ -9,7 +9,6 @@ from typing import Any, Callable, Dict
 import flax.struct
 import jax
 import jax.numpy as jnp
-import numpy as np
 import optax
 
 from internal import freq_reg
@@ -45,42 +44,9 @@ def make_optimizer(config):
   return optax.scale_by_adam(b1=config.adam_beta1, b2=config.adam_beta2, eps=config.adam_eps)
 
 
-def frequency_reg_end(config):
-  """T_reg in steps, from the config's step count or ratio."""
-  return freq_reg.regularization_end(config.max_steps, config.freq_reg_end_steps,
-                                     config.freq_reg_end_ratio)
-
-
-def frequency_front(config, step):
-  """Fraction of the frequency schedule done at `step` (1 when freq_reg is off), for logging."""
-  if not config.freq_reg or config.freq_reg_mode == 'fixed':
-    return jnp.ones((), jnp.float32)
-  return jnp.clip(jnp.asarray(step, jnp.float32) / max(frequency_reg_end(config), 1), 0.0, 1.0)
-
-
-def frequency_masks(config, model, step):
-  """Point and view-direction masks at training `step` (all ones when freq_reg is off).
-
-  Args:
-    config: a Config.
-    model: the MipNerfModel (for its encodings' band layout).
-    step: scalar, python int or traced.
-
-  Returns:
-    (point_mask [D_point], view_mask [D_view]) float32.
-  """
-  point_ids, view_ids = np.asarray(model.point_band_ids()), np.asarray(model.view_band_ids())
-  if not config.freq_reg:
-    return jnp.ones(point_ids.shape, jnp.float32), jnp.ones(view_ids.shape, jnp.float32)
-  end = frequency_reg_end(config)
-  make = lambda ids: freq_reg.encoding_mask(step, end, ids, config.freq_reg_mode,
-                                            config.freq_reg_fixed_ratio)
-  return make(point_ids), make(view_ids)
-
-
 def init_params(model, config, rng, example_rays):
   """Initializes model parameters from a few example rays."""
-  point_mask, view_mask = frequency_masks(config, model, 1)
+  point_mask, view_mask = freq_reg.frequency_masks(config, model, 1)
   variables = model.init(rng, rng, example_rays, randomized=False,
                          white_background=config.white_background,
                          point_mask=point_mask, view_mask=view_mask)
@@ -275,6 +241,71 @@ def guarded_update(state, step, grads, optimizer, lr, skip_nonfinite):
                     consecutive_skips=(state.consecutive_skips + 1) * skipped), finite
 
 
+def _patch_rays(key, patch_camera, pose_pool, config):
+  """RegNeRF's random patches of one step: Config.patch_batch_size patches of
+  Config.patch_size^2 pixels seen from poses of `pose_pool` [M, 4, 4], as flat rays [N, ...]."""
+  if pose_pool is None:
+    raise ValueError('Config.depth_tv_mult > 0: pass the train step a pose_pool '
+                     '(random_poses.pose_pool) as its third argument.')
+  patches = random_poses.sample_patches(key, patch_camera, pose_pool, config.patch_batch_size,
+                                        config.patch_size)[0]
+  return jax.tree_util.tree_map(lambda x: x.reshape((-1, x.shape[-1])), patches)
+
+
+def make_loss_fn(model, config, key, batch, masks, patch_rays=None, tv_mult=None):
+  """The loss of one micro-batch as a function of the parameters: `params -> (loss, stats)`.
+
+  Args:
+    model, config: the model and its Config.
+    key: the PRNG key of the model's random sampling.
+    batch: a Batch (rays already annealed).
+    masks: (point_mask [D_point], view_mask [D_view]).
+    patch_rays: None, or RegNeRF's patch rays [P * S^2, ...]; they are rendered in the same
+      forward pass, after the batch's rays, and scored by the depth smoothness loss.
+    tv_mult: the depth smoothness weight of this step (with `patch_rays`).
+  """
+  point_mask, view_mask = masks
+  num_rays = batch.rgb.shape[0]
+  rays = batch.rays
+  if patch_rays is not None:
+    rays = jax.tree_util.tree_map(lambda a, b: jnp.concatenate([a, b]), rays, patch_rays)
+
+  def loss_fn(params):
+    outputs = model.apply({'params': params}, key, rays, randomized=True,
+                          white_background=config.white_background,
+                          point_mask=point_mask, view_mask=view_mask)
+    if patch_rays is None:
+      return _compute_losses(outputs, batch, config)
+    split = lambda part: [jax.tree_util.tree_map(part, out) for out in outputs]
+    total, stats = _compute_losses(split(lambda x: x[:num_rays]), batch, config)
+    tv_total, tv = _depth_tv(split(lambda x: x[num_rays:]), config.patch_batch_size, tv_mult,
+                             config)
+    total = total + tv_total
+    stats.update(loss=total, loss_depth_tv=tv, loss_depth_tv_weighted=tv_total,
+                 depth_tv_mult=tv_mult)
+    return total, stats
+  return loss_fn
+
+
+def _psnr_of_mean_mse(stats):
+  """Accumulated stats with the PSNR of the mean MSE, not the mean of the slices' PSNRs."""
+  for name in [k for k in stats if k.startswith('mse_level')]:
+    stats['psnr_level' + name[len('mse_level'):]] = losses.mse_to_psnr(stats[name])
+  return stats
+
+
+def apply_update(state, step, grads, optimizer, config):
+  """Clips `grads` (`clip_gradients`) and applies the guarded Adam step (`guarded_update`) at the
+  learning rate of `step`. Returns (new TrainState, stats of the gradient and the update)."""
+  raw_norm = _tree_norm(grads)
+  clipped, stats = clip_gradients(grads, config.grad_max_val, config.grad_max_norm)
+  lr = learning_rate(config, step)
+  new_state, finite = guarded_update(state, step, clipped, optimizer, lr,
+                                     config.skip_nonfinite_updates)
+  stats.update(grad_norm_raw=raw_norm, grad_finite=finite.astype(jnp.float32), learning_rate=lr)
+  return new_state, stats
+
+
 def make_train_step(model, config, patch_camera=None) -> Callable:
   """Builds the pure train step `(state, batch, pose_pool=None) -> (state, stats)`; jit it once.
 
@@ -296,65 +327,30 @@ def make_train_step(model, config, patch_camera=None) -> Callable:
                      'patch_camera (random_poses.PatchCamera.from_views(train_views)).')
   anneal = lambda rays, fraction: anneal_rays(rays, fraction, config.anneal_near_far_mid)
 
-  def apply(params, key, rays, point_mask, view_mask):
-    return model.apply({'params': params}, key, rays, randomized=True,
-                       white_background=config.white_background,
-                       point_mask=point_mask, view_mask=view_mask)
-
-  def micro_grads(state, step, key, batch, pose_pool, masks, fraction):
+  def micro_grads(params, step, key, batch, pose_pool, masks, fraction):
     """Gradients and stats of the loss on `batch` (one micro-batch) at `step`."""
-    point_mask, view_mask = masks
     batch = batch.replace(rays=anneal(batch.rays, fraction))
-    rays = batch.rays
+    patch_rays = tv_mult = None
     if use_patches:
-      if pose_pool is None:
-        raise ValueError('Config.depth_tv_mult > 0: pass the train step a pose_pool '
-                         '(random_poses.pose_pool) as its third argument.')
-      patches = random_poses.sample_patches(jax.random.fold_in(key, 1), patch_camera, pose_pool,
-                                            config.patch_batch_size, config.patch_size)[0]
-      patches = jax.tree_util.tree_map(lambda x: x.reshape((-1, x.shape[-1])), patches)
-      # The patch rays are rendered in the same forward pass, after the batch's rays.
-      rays = jax.tree_util.tree_map(lambda a, b: jnp.concatenate([a, b]), rays,
-                                    anneal(patches, fraction))
-      tv_mult = depth_tv_weight(config, step)
-    num_rays = batch.rgb.shape[0]
-
-    def loss_fn(params):
-      outputs = apply(params, key, rays, point_mask, view_mask)
-      if not use_patches:
-        return _compute_losses(outputs, batch, config)
-      split = lambda part: [jax.tree_util.tree_map(part, out) for out in outputs]
-      total, stats = _compute_losses(split(lambda x: x[:num_rays]), batch, config)
-      tv_total, tv = _depth_tv(split(lambda x: x[num_rays:]), config.patch_batch_size, tv_mult,
-                               config)
-      total = total + tv_total
-      stats.update(loss=total, loss_depth_tv=tv, loss_depth_tv_weighted=tv_total,
-                   depth_tv_mult=tv_mult)
-      return total, stats
-
-    grads, stats = jax.grad(loss_fn, has_aux=True)(state.params)
-    return grads, stats
+      patches = _patch_rays(jax.random.fold_in(key, 1), patch_camera, pose_pool, config)
+      patch_rays, tv_mult = anneal(patches, fraction), depth_tv_weight(config, step)
+    loss_fn = make_loss_fn(model, config, key, batch, masks, patch_rays, tv_mult)
+    return jax.grad(loss_fn, has_aux=True)(params)
 
   def train_step(state: TrainState, batch, pose_pool=None) -> (TrainState, Dict[str, jnp.ndarray]):
     step = state.step + 1
     key = jax.random.fold_in(base_key, step)
-    masks = frequency_masks(config, model, step)
+    masks = freq_reg.frequency_masks(config, model, step)
     fraction = near_far_fraction(config, step)
-    grad_fn = lambda index, part: micro_grads(state, step, jax.random.fold_in(key, index), part,
-                                              pose_pool, masks, fraction)
+    grad_fn = lambda index, part: micro_grads(state.params, step, jax.random.fold_in(key, index),
+                                              part, pose_pool, masks, fraction)
     grads, stats = accumulate_gradients(grad_fn, batch, config.grad_accum_steps)
-    if config.grad_accum_steps > 1:  # PSNR of the mean MSE, not the mean of the slices' PSNRs
-      for name in [k for k in stats if k.startswith('mse_level')]:
-        stats['psnr_level' + name[len('mse_level'):]] = losses.mse_to_psnr(stats[name])
-    raw_norm = _tree_norm(grads)
-    clipped, clip_stats = clip_gradients(grads, config.grad_max_val, config.grad_max_norm)
-    lr = learning_rate(config, step)
-    new_state, finite = guarded_update(state, step, clipped, optimizer, lr,
-                                       config.skip_nonfinite_updates)
-    stats.update(clip_stats)
-    stats.update(grad_norm_raw=raw_norm, grad_finite=finite.astype(jnp.float32),
-                 learning_rate=lr, point_mask_mean=jnp.mean(masks[0]),
-                 freq_reg_front=frequency_front(config, step), near_far_fraction=fraction,
+    if config.grad_accum_steps > 1:
+      stats = _psnr_of_mean_mse(stats)
+    new_state, update_stats = apply_update(state, step, grads, optimizer, config)
+    stats.update(update_stats)
+    stats.update(point_mask_mean=jnp.mean(masks[0]),
+                 freq_reg_front=freq_reg.frequency_front(config, step), near_far_fraction=fraction,
                  skipped_updates=new_state.skipped_updates,
                  consecutive_skips=new_state.consecutive_skips)
     return new_state, stats

@@ -6,8 +6,10 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from internal import configs
 from internal import encoding
 from internal import freq_reg
+from internal import models
 from tests import float64_reference as ref
 
 T = 30  # a small schedule, checked at every step 0 .. T + 3
@@ -328,3 +330,35 @@ def test_release_jax_every_step_of_long_schedules_within_a_float32_ulp(size, end
   np.testing.assert_array_less(np.abs(got - exact), np.float64(2.0**-23) * exact + 1e-45)
   if size == 99 and end_step == 65918:  # the case the float32 pointer got wrong
     np.testing.assert_allclose(got[57928, 90:93], 3.0340726e-5, rtol=1e-6)
+
+
+def _model_config(**overrides):
+  """(a small MipNerfModel, a Config of 100 steps with `overrides`)."""
+  model = models.MipNerfModel(num_levels=2, num_samples=16, mlp=models.MLP(
+      net_depth=2, net_width=32, net_depth_condition=1, net_width_condition=16))
+  return model, configs.Config(**{'max_steps': 100, **overrides})
+
+
+def test_frequency_masks_follow_the_config():
+  model, config = _model_config(freq_reg_end_ratio=0.5)
+  p_ids, v_ids = models.point_and_view_band_ids(model)
+  pm, vm = freq_reg.frequency_masks(config, model, 10)
+  np.testing.assert_allclose(np.asarray(pm), ref.paper_mask(10, 50, p_ids), atol=1e-6)
+  np.testing.assert_allclose(np.asarray(vm), ref.paper_mask(10, 50, v_ids), atol=1e-6)
+  model, config = _model_config(freq_reg_mode='release_jax', freq_reg_end_ratio=None,
+                                freq_reg_end_steps=30)
+  pm, _ = freq_reg.frequency_masks(config, model, 10)
+  np.testing.assert_allclose(np.asarray(pm), ref.release_jax_mask(10, 30, 99), atol=1e-6)
+  model, config = _model_config(freq_reg=False)
+  pm, vm = freq_reg.frequency_masks(config, model, 1)
+  assert np.all(np.asarray(pm) == 1) and np.all(np.asarray(vm) == 1)
+
+
+def test_frequency_front_and_end_follow_the_config():
+  _, config = _model_config(freq_reg_end_ratio=0.5)
+  assert freq_reg.frequency_reg_end(config) == 50
+  assert float(freq_reg.frequency_front(config, 10)) == pytest.approx(0.2)
+  assert float(freq_reg.frequency_front(config, 80)) == 1.0
+  for off in (dict(freq_reg=False), dict(freq_reg_mode='fixed', freq_reg_fixed_ratio=0.5)):
+    _, config = _model_config(**off)
+    assert float(freq_reg.frequency_front(config, 10)) == 1.0

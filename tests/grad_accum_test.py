@@ -5,6 +5,7 @@ import numpy as np
 
 from benchmarks.train_step import random_batch
 from internal import configs
+from internal import freq_reg
 from internal import losses
 from internal import models
 from internal import train_utils
@@ -27,7 +28,7 @@ def test_accumulated_gradient_is_the_mean_of_the_slices_gradients():
   config, model, batch, state = setup(micro)
   _, stats = jax.jit(train_utils.make_train_step(model, config))(state, batch)
   key = jax.random.fold_in(jax.random.key(config.seed + 1), 1)
-  pm, vm = train_utils.frequency_masks(config, model, 1)
+  pm, vm = freq_reg.frequency_masks(config, model, 1)
 
   def slice_loss(params, part, index):
     outs = model.apply({'params': params}, jax.random.fold_in(key, index), part.rays, True,

@@ -262,18 +262,3 @@ def test_nan_gradient_poisons_params_without_the_check():
   assert float(stats['grad_finite']) == 0.0
   assert int(poisoned.skipped_updates) == 0
   assert all(np.all(np.isnan(a)) for a in _leaves(poisoned.params))
-
-
-def test_frequency_masks_follow_the_config():
-  model = _model()
-  p_ids, v_ids = models.point_and_view_band_ids(model)
-  config = _config(max_steps=100, freq_reg_end_ratio=0.5)
-  pm, vm = train_utils.frequency_masks(config, model, 10)
-  np.testing.assert_allclose(np.asarray(pm), ref.paper_mask(10, 50, p_ids), atol=1e-6)
-  np.testing.assert_allclose(np.asarray(vm), ref.paper_mask(10, 50, v_ids), atol=1e-6)
-  config = _config(max_steps=100, freq_reg_mode='release_jax', freq_reg_end_ratio=None,
-                   freq_reg_end_steps=30)
-  pm, _ = train_utils.frequency_masks(config, model, 10)
-  np.testing.assert_allclose(np.asarray(pm), ref.release_jax_mask(10, 30, 99), atol=1e-6)
-  pm, vm = train_utils.frequency_masks(_config(freq_reg=False), model, 1)
-  assert np.all(np.asarray(pm) == 1) and np.all(np.asarray(vm) == 1)
