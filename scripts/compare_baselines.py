@@ -17,9 +17,9 @@ import os
 import shutil
 
 import eval as eval_script
-import train as train_script
 from internal import configs
 from internal import logging_utils
+from internal import training
 from internal.synthetic import scenes
 from internal.synthetic import writers
 
@@ -51,7 +51,7 @@ def seconds_per_step(method, data_root, out, pilot_steps):
   run_dir = os.path.join(out, f'pilot_{method}')
   shutil.rmtree(run_dir, ignore_errors=True)
   config = method_config(method, data_root, run_dir, pilot_steps, print_every=pilot_steps // 2)
-  train_script.train(config)
+  training.train(config)
   logged = logging_utils.read_scalars(os.path.join(run_dir, 'train'), 'train/seconds_per_step')
   shutil.rmtree(run_dir, ignore_errors=True)
   return logged[max(logged)]
@@ -75,7 +75,7 @@ def main():
     shutil.rmtree(run_dir, ignore_errors=True)
     print(f'{method}: {rate * 1000:.1f} ms/step -> max_steps {steps} in {args.seconds:g} s')
     config = method_config(method, data_root, run_dir, steps, seconds=args.seconds)
-    state = train_script.train(config)
+    state = training.train(config)
     summary = eval_script.evaluate(config)
     results[method] = dict(summary, planned_steps=steps, trained_steps=int(state.step),
                            ms_per_step=rate * 1000)

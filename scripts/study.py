@@ -27,9 +27,9 @@ import jax
 import numpy as np
 import tqdm
 
-import train as train_script
 from internal import configs
 from internal import logging_utils
+from internal import training
 from internal.synthetic import scenes
 from internal.synthetic import writers
 
@@ -253,7 +253,7 @@ def pilot_seconds_per_step(run, scale, folders, out, cache):
       f'Config.max_steps = {steps}', f'Config.print_every = {PILOT_INTERVAL}',
       'Config.compute_lpips = False',
       'Config.max_train_seconds = 1e9'])  # A budget makes every step sync, as in the real run.
-  train_script.train(config)
+  training.train(config)
   logged = logging_utils.read_scalars(os.path.join(run_dir, 'train'), 'train/seconds_per_step')
   shutil.rmtree(run_dir, ignore_errors=True)
   # The median interval after the first (which compiles) resists a stall of the machine.
@@ -328,7 +328,7 @@ def train_run(run, scale, folders, out, pilots):
   config = run_config(run, scale, folders, run_dir, [
       f'Config.max_steps = {max_steps}', f'Config.max_train_seconds = {scale.budget_seconds}',
       f'Config.eval_at_train_seconds = {evals}'])
-  train_script.train(config)
+  training.train(config)
   rows = run_rows(run, scale, run_dir, max_steps)
   _write_json(done, rows)
   return rows

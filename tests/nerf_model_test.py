@@ -5,7 +5,6 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-import train as train_script
 from internal import checkpoints
 from internal import configs
 from internal import datasets

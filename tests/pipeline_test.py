@@ -5,9 +5,9 @@ import os
 import pytest
 
 import eval as eval_script
-import train as train_script
 from internal import configs
 from internal import datasets
+from internal import training
 from internal.synthetic import scenes
 from internal.synthetic import writers
 
@@ -19,7 +19,7 @@ TINY = ['Config.max_steps = 6', 'Config.batch_size = 64', 'Config.print_every = 
 
 def run(gin_file, bindings):
   config = configs.load_config([os.path.join(configs.CONFIG_DIR, gin_file)], bindings + TINY)
-  state = train_script.train(config)
+  state = training.train(config)
   assert int(state.step) == 6
   eval_script.evaluate(config)
   with open(os.path.join(config.checkpoint_dir, 'metrics.json')) as f:

@@ -63,7 +63,7 @@ def test_a_finished_study_is_not_trained_again(quick_study, monkeypatch):
   out, rows = quick_study
   def fail(config):
     raise AssertionError(f'{config.checkpoint_dir} trained again')
-  monkeypatch.setattr(study.train_script, 'train', fail)
+  monkeypatch.setattr(study.training, 'train', fail)
   assert study.study(out, quick=True) == rows
   progress = json.load(open(os.path.join(out, 'progress.json')))
   assert progress['runs_done'] == progress['runs_total'] == len(study.quick_grid())

@@ -1,12 +1,12 @@
-"""Shared by the pipeline tests of the comparison configs: train.train a gin config for a few
+"""Shared by the pipeline tests of the comparison configs: training.train a gin config for a few
 steps with a tiny model on a generated scene, and read back its TensorBoard scalars."""
 import os
 
 import numpy as np
 
-import train as train_script
 from internal import configs
 from internal import logging_utils
+from internal import training
 
 TINY = ['Config.max_steps = 6', 'Config.batch_size = 32', 'Config.print_every = 1',
         'Config.checkpoint_every = 6', 'Config.visualize_every = 0', 'Config.compute_lpips = False',
@@ -21,7 +21,7 @@ def train_tiny(gin_names, bindings):
   win); returns (final state, config, a `ScalarLog` of the run's train/ scalars)."""
   files = [os.path.join(configs.CONFIG_DIR, f'{name}.gin') for name in gin_names]
   config = configs.load_config(files, TINY + list(bindings))
-  state = train_script.train(config)
+  state = training.train(config)
   log_dir = os.path.join(config.checkpoint_dir, 'train')
   return state, config, ScalarLog(log_dir)
 

@@ -1,0 +1,125 @@
+"""Tests of internal/training.py: a run's checkpointer, logger and progress bar close however the
+run ends (finished, failed mid-run, stopped by a signal), and the loop's small pieces."""
+import contextlib
+import os
+import signal
+
+import pytest
+import tqdm
+
+from internal import checkpoints
+from internal import configs
+from internal import errors
+from internal import logging_utils
+from internal import parallel
+from internal import stop_signals
+from internal import training
+from internal.synthetic import scenes
+from internal.synthetic import writers
+
+DEMO = os.path.join(configs.CONFIG_DIR, 'demo.gin')
+TINY = ['Config.synthetic_scene = None', 'Config.num_train_views = None',
+        'Config.num_test_views = 2', 'Config.max_steps = 4', 'Config.batch_size = 32',
+        'Config.checkpoint_every = 2', 'Config.print_every = 1', 'Config.visualize_every = 0',
+        'Config.compute_lpips = False', 'Config.render_chunk_size = 64',
+        'MipNerfModel.num_samples = 8', 'MLP.net_depth = 2', 'MLP.net_width = 16',
+        'MLP.net_width_condition = 8', 'MLP.skip_layer = 2']
+
+
+@pytest.fixture(scope='module')
+def scene(tmp_path_factory):
+  folder = str(tmp_path_factory.mktemp('blender'))
+  writers.write_scene(scenes.get_scene('spheres'), folder, 16, num_train=4, num_val=1, num_test=2)
+  return folder
+
+
+def tiny_config(scene, run_dir):
+  return configs.load_config([DEMO], [f"Config.data_dir = '{scene}'",
+                                      f"Config.checkpoint_dir = '{run_dir}'", *TINY])
+
+
+@pytest.fixture
+def closed(monkeypatch):
+  """The writers closed so far, by kind: 'checkpointer', 'logger' and 'bar' (the train bar)."""
+  names = []
+
+  def record(cls, name, counts=lambda obj: True):
+    original = cls.close
+
+    def close(self, *args, **kwargs):
+      if counts(self):
+        names.append(name)
+      return original(self, *args, **kwargs)
+    monkeypatch.setattr(cls, 'close', close)
+  record(checkpoints.Checkpointer, 'checkpointer')
+  record(logging_utils.SummaryLogger, 'logger')
+  record(tqdm.tqdm, 'bar', lambda bar: bar.desc == 'train' and not bar.disable)
+  return names
+
+
+def fail_at_step(monkeypatch, failing_step):
+  """The jitted train step raises RuntimeError when it is called for `failing_step`."""
+  jit = parallel.jit_train_step
+
+  def failing_jit(step_fn, mesh, num_extra_args=0):
+    jitted = jit(step_fn, mesh, num_extra_args)
+
+    def step(state, batch, *extra):
+      if int(state.step) + 1 == failing_step:
+        raise RuntimeError(f'the device failed at step {failing_step}')
+      return jitted(state, batch, *extra)
+    return step
+  monkeypatch.setattr(parallel, 'jit_train_step', failing_jit)
+
+
+def signal_after_defer(monkeypatch):
+  """A SIGTERM arrives as the loop starts (StopSignals.defer): the loop stops after step 1."""
+  defer = stop_signals.StopSignals.defer
+
+  def defer_then_signal(self):
+    defer(self)
+    self.signum = signal.SIGTERM
+  monkeypatch.setattr(stop_signals.StopSignals, 'defer', defer_then_signal)
+
+
+def test_a_finished_run_closes_its_writers(scene, tmp_path, closed):
+  state = training.train(tiny_config(scene, tmp_path / 'run'))
+  assert int(state.step) == 4
+  assert sorted(closed) == ['bar', 'checkpointer', 'logger']
+
+
+def test_a_run_that_fails_mid_run_closes_its_writers(scene, tmp_path, closed, monkeypatch):
+  fail_at_step(monkeypatch, 3)
+  with pytest.raises(RuntimeError, match='failed at step 3') as info:
+    training.train(tiny_config(scene, tmp_path / 'run'))
+  # `info` holds the failed frames, so nothing was closed by garbage collection.
+  assert info.traceback and sorted(closed) == ['bar', 'checkpointer', 'logger']
+  assert sorted(os.listdir(tmp_path / 'run' / 'checkpoints')) == ['2']
+
+
+def test_a_stopped_run_checkpoints_and_closes_its_writers(scene, tmp_path, closed, monkeypatch):
+  signal_after_defer(monkeypatch)
+  with pytest.raises(errors.Interrupted, match='SIGTERM at step 1') as info:
+    training.train(tiny_config(scene, tmp_path / 'run'))
+  assert info.value.signum == signal.SIGTERM
+  assert sorted(closed) == ['bar', 'checkpointer', 'logger']
+  assert os.listdir(tmp_path / 'run' / 'checkpoints') == ['1']
+
+
+def test_closing_keeps_the_error_that_is_propagating():
+  def close():
+    raise OSError('no space left on device')
+  with pytest.raises(RuntimeError, match='the step failed'):
+    with contextlib.ExitStack() as stack:
+      training.closing(stack, close)
+      raise RuntimeError('the step failed')
+  with pytest.raises(OSError, match='no space'):  # alone, the close's own failure is raised
+    with contextlib.ExitStack() as stack:
+      training.closing(stack, close)
+
+
+def test_timed_evaluations_are_those_still_ahead():
+  config = configs.Config(eval_at_train_seconds=(30.0, 10.0, 20.0))
+  assert training.timed_evaluations(config, 0.0) == [10.0, 20.0, 30.0]
+  assert training.timed_evaluations(config, 20.0) == [30.0]
+  assert training.timed_evaluations(configs.Config(), 0.0) == []
