@@ -17,6 +17,7 @@ evaluate = evaluation.evaluate
 
 
 def add_flags(parser):
+  """eval.py's own flag."""
   parser.add_argument('--force', action='store_true',
                       help="evaluate even when the run's config.gin names other data")
 
@@ -24,7 +25,7 @@ def add_flags(parser):
 def main(argv=None):
   """The script: one `error: ...` line and exit status 1 on a bad setting, folder or result."""
   with cli.reported():
-    args, config = experiment.parse_flags(__doc__.splitlines()[0], argv, add_flags)
+    args, config = experiment.parse_flags(__doc__, argv, add_flags)
     summary = evaluate(config, force=args.force)
     print(json.dumps(summary, indent=2))
     folder = os.path.join(config.checkpoint_dir, f"eval_step_{summary['step']}")

@@ -34,7 +34,8 @@ def add_flags(parser):
   parser.add_argument('--poses', help='.npy of camera-to-world matrices [N, 4, 4] or [N, 3, 4], '
                       "rendered with the train views' intrinsics and bounds")
   parser.add_argument('--num_frames', type=int, help='frames of the path (RenderConfig.num_frames)')
-  parser.add_argument('--factor', type=int, default=1, help='preview: divide h, w and focal by K')
+  parser.add_argument('--factor', type=int, default=1, metavar='K',
+                      help='preview: divide h, w and focal by K')
   parser.add_argument('--normals', action='store_true', help='also render normals (slower)')
   parser.add_argument('--compare_checkpoint_dirs', nargs=2, metavar=('MIPNERF_DIR', 'FREENERF_DIR'),
                       help='side-by-side test views of two runs')
@@ -174,7 +175,7 @@ def main(argv=None):
 
 
 def _main(argv):
-  args, config = experiment.parse_flags(__doc__.splitlines()[0], argv, add_flags,
+  args, config = experiment.parse_flags(__doc__, argv, add_flags,
                                         require_checkpoint_dir=False, require_data=False)
   rc = render_config.RenderConfig()
   if args.num_frames is not None:

@@ -16,11 +16,14 @@ from internal import training
 
 
 def add_flags(parser):
-  """Multi-host start-up (jax.distributed); the JAX_COORDINATOR_ADDRESS, JAX_NUM_PROCESSES and
-  JAX_PROCESS_ID environment variables work too. One host needs none of them."""
-  parser.add_argument('--coordinator_address', help='host:port of process 0')
-  parser.add_argument('--num_processes', type=int, help='number of hosts')
-  parser.add_argument('--process_id', type=int, help="this host's index")
+  """train.py's own flags: the multi-host start-up and --list_configs."""
+  hosts = parser.add_argument_group(
+      'multi-host start-up (jax.distributed)',
+      'The JAX_COORDINATOR_ADDRESS, JAX_NUM_PROCESSES and JAX_PROCESS_ID environment variables\n'
+      'work too; one host needs none of them.')
+  hosts.add_argument('--coordinator_address', help='host:port of process 0')
+  hosts.add_argument('--num_processes', type=int, help='number of hosts')
+  hosts.add_argument('--process_id', type=int, help="this host's index")
   parser.add_argument('--list_configs', action='store_true',
                       help='print the paper configs (file, dataset, views, method, steps) and exit')
 
@@ -32,7 +35,7 @@ def main(argv=None):
     print(config_docs.list_text())
     return
   with cli.reported():
-    args, config = experiment.parse_flags(__doc__.splitlines()[0], argv, extra_flags=add_flags)
+    args, config = experiment.parse_flags(__doc__, argv, extra_flags=add_flags)
     parallel.initialize_distributed(args.coordinator_address, args.num_processes,
                                     args.process_id)
     training.train(config)

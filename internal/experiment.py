@@ -59,20 +59,32 @@ def parse_flags(description, argv=None, extra_flags=None, require_checkpoint_dir
                 require_data=True):
   """Parses --gin_configs / --gin_bindings (plus script flags), loads and validates the Config.
 
-  Nothing is written or compiled here. Raises ConfigError naming the first bad setting (see
-  `validate`); argparse exits by itself on unknown flags.
+  `description` (a script's docstring) is shown whole by --help. Nothing is written or compiled
+  here. Raises ConfigError naming the first bad setting (see `validate`); argparse exits by
+  itself on unknown flags and after --help.
   """
-  parser = argparse.ArgumentParser(description=description)
-  parser.add_argument('--gin_configs', nargs='+', action='extend', default=[],
-                      help='gin files, applied in order')
-  parser.add_argument('--gin_bindings', nargs='+', action='extend', default=[],
-                      help="extra bindings such as \"Config.max_steps = 100\"")
-  if extra_flags:
-    extra_flags(parser)
-  args = parser.parse_args(argv)
+  args = flag_parser(description, extra_flags).parse_args(argv)
   config = configs.load_config(args.gin_configs, args.gin_bindings)
   validate(config, require_checkpoint_dir, require_data)
   return args, config
+
+
+def flag_parser(description, extra_flags=None):
+  """The parser of a script's flags: --gin_configs, --gin_bindings and `extra_flags(parser)`.
+
+  Flags are spelled with underscores and each has a help text; --help prints `description` as
+  written (paragraphs and the indented example commands kept).
+  """
+  parser = argparse.ArgumentParser(description=description,
+                                   formatter_class=argparse.RawDescriptionHelpFormatter)
+  parser.add_argument('--gin_configs', nargs='+', action='extend', default=[], metavar='FILE',
+                      help='gin files, applied in order')
+  parser.add_argument('--gin_bindings', nargs='+', action='extend', default=[], metavar='BINDING',
+                      help="extra bindings such as \"Config.max_steps = 100\", applied after "
+                      'the files')
+  if extra_flags:
+    extra_flags(parser)
+  return parser
 
 
 def validate(config, require_checkpoint_dir=True, require_data=True):
