@@ -67,7 +67,7 @@ def test_a_finished_study_is_not_trained_again(quick_study, monkeypatch):
   out, rows = quick_study
   def fail(config):
     raise AssertionError(f'{config.checkpoint_dir} trained again')
-  monkeypatch.setattr(study_run.train_script, 'train', fail)
+  monkeypatch.setattr(study_run.training, 'train', fail)
   assert study_run.study(out, quick=True) == rows
   progress = json.load(open(os.path.join(out, 'progress.json')))
   assert progress['runs_done'] == progress['runs_total'] == len(plan.quick_grid())
@@ -80,7 +80,7 @@ def test_the_baselines_part_reuses_finished_runs_and_keeps_every_row(quick_study
   out, rows = quick_study
   def fail(config):
     raise AssertionError(f'{config.checkpoint_dir} trained again')
-  monkeypatch.setattr(study_run.train_script, 'train', fail)
+  monkeypatch.setattr(study_run.training, 'train', fail)
   rows_json = os.path.join(out, 'runs', 'dtu_3v_mipnerf', 'rows.json')
   with open(rows_json) as f:
     saved = json.load(f)
