@@ -19,20 +19,12 @@ import numpy as np
 from internal import camera
 
 
-def _unit(v):
-  v = np.asarray(v, dtype=np.float64)
-  return v / np.linalg.norm(v, axis=-1, keepdims=True)
-
-
 def _poses(c2w):
   """float64 [M, 4, 4] of camera-to-world matrices [M, 3, 4] or [M, 4, 4]."""
   c2w = np.asarray(c2w, dtype=np.float64)
   if c2w.ndim != 3 or c2w.shape[1:] not in ((3, 4), (4, 4)) or len(c2w) == 0:
     raise ValueError(f'camera-to-world matrices must be [N, 4, 4] or [N, 3, 4], got {c2w.shape}')
-  if c2w.shape[1] == 3:
-    bottom = np.broadcast_to([0.0, 0.0, 0.0, 1.0], (len(c2w), 1, 4))
-    c2w = np.concatenate([c2w, bottom], axis=1)
-  return c2w
+  return camera.pad_poses(c2w)
 
 
 def path_angles(num_frames, num_rotations=1.0, endpoint=False):
@@ -49,7 +41,7 @@ def closest_point_to_axes(c2w, min_conditioning=1e-6):
   Returns None when the axes (nearly) share one direction, so that no single point is closest.
   """
   c2w = _poses(c2w)
-  dirs = _unit(c2w[:, :3, 2])
+  dirs = camera.unit(c2w[:, :3, 2])
   projectors = np.eye(3) - dirs[:, :, None] * dirs[:, None, :]  # [M, 3, 3]: off-axis part.
   lhs = projectors.sum(axis=0)
   eigenvalues = np.linalg.eigvalsh(lhs)
@@ -110,9 +102,9 @@ def dtu_spiral_path(c2w_train, num_frames, num_rotations=1.0, radius=None, eleva
   if target is None:
     target = closest_point_to_axes(c2w_train)
   focus = np.zeros(3) if target is None else np.asarray(target, dtype=np.float64)
-  axis = _unit(positions.mean(axis=0) - focus)
+  axis = camera.unit(positions.mean(axis=0) - focus)
   up = c2w_train[:, :3, 1].mean(axis=0)
-  up = _unit(up - (up @ axis) * axis)
+  up = camera.unit(up - (up @ axis) * axis)
   right = np.cross(up, axis)
   distance = distance_scale * np.linalg.norm(positions - focus, axis=-1).mean()
   if radius is None:
@@ -131,9 +123,9 @@ def dtu_spiral_path(c2w_train, num_frames, num_rotations=1.0, radius=None, eleva
 
 def _orbit_basis(up):
   """Unit vectors (e1, e2, up) [3] each: azimuth 0 along e1, 90 degrees along e2 = up x e1."""
-  up = _unit(up)
+  up = camera.unit(up)
   reference = np.array([1.0, 0.0, 0.0]) if abs(up[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
-  e1 = _unit(reference - (reference @ up) * up)
+  e1 = camera.unit(reference - (reference @ up) * up)
   return e1, np.cross(up, e1), up
 
 
@@ -160,7 +152,7 @@ def orbit_parameters(c2w_train, target=(0.0, 0.0, 0.0), up=(0.0, 0.0, 1.0)):
   """(mean radius, mean elevation in degrees) of the training cameras about `target`."""
   rel = _poses(c2w_train)[:, :3, 3] - np.asarray(target, dtype=np.float64)
   radii = np.linalg.norm(rel, axis=-1)
-  elevations = np.degrees(np.arcsin(np.clip(rel @ _unit(up) / radii, -1.0, 1.0)))
+  elevations = np.degrees(np.arcsin(np.clip(rel @ camera.unit(up) / radii, -1.0, 1.0)))
   return float(radii.mean()), float(elevations.mean())
 
 

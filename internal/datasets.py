@@ -36,8 +36,6 @@ BLENDER_SPLITS = ('train', 'val', 'test')
 # How `image_rays` turns a view into rays: 'pinhole' (origins at the camera), 'near_origin'
 # (pinhole, origins moved along the rays onto the plane z = 0: DTU) or 'ndc' (LLFF).
 RAY_KINDS = ('pinhole', 'near_origin', 'ndc')
-# The NDC near plane (world z = -NDC_NEAR of the re-centred frame), as in the release.
-NDC_NEAR = 1.0
 
 
 DatasetError = errors.DatasetError  # A dataset on disk cannot be loaded as asked (one line).
@@ -376,32 +374,29 @@ def load_blender(data_dir, split, factor=1, white_background=True, num_train_vie
       ids=np.asarray(ids))
 
 
-def image_rays(views, i):
-  """Rays [H, W, ...] through every pixel of view i, per `views.ray_kind` (train, eval, render).
+def camera_model(views, i=None):
+  """The `camera.CameraModel` of view i, per `views.ray_kind`; for i None, the one model of new
+  cameras of these views (per-view intrinsics replaced by their mean, as
+  `render_utils.views_with_cameras` does)."""
+  k = views.intrinsics
+  if k is not None:
+    k = np.asarray(np.mean(k, axis=0) if i is None else k[i], dtype=np.float64)
+  return camera.CameraModel(
+      h=int(views.h), w=int(views.w), focal=float(views.focal), near=float(views.near),
+      far=float(views.far), intrinsics=k, ndc=views.ray_kind == 'ndc',
+      origin_plane_z=0.0 if views.ray_kind == 'near_origin' else None)
 
-  'pinhole': `camera.rays_from_camera` (or `camera.rays_from_intrinsics` with per-view K);
-  'near_origin': the same with origins moved onto the plane z = 0 (DTU); 'ndc': `camera.ndc_rays`
-  with near plane NDC_NEAR (LLFF; near 0, far 1).
-  """
-  rays = _image_rays(views, i)
+
+def image_rays(views, i):
+  """Rays [H, W, ...] (float32 numpy) through every pixel of view i (train, eval, render):
+  `camera.pixel_rays` of its `camera_model`. Raises DatasetError for non-finite rays."""
+  rays = camera.pixel_rays(camera_model(views, i), views.c2w[i],
+                           *camera.pixel_grid(views.h, views.w))
   for name, value in zip(rays_lib.Rays.__dataclass_fields__, jax.tree_util.tree_leaves(rays)):
     if not np.all(np.isfinite(value)):
       raise DatasetError(f'view {views.names[i]}: its camera gives non-finite rays ({name}); '
                          'check its pose and intrinsics')
   return rays
-
-
-def _image_rays(views, i):
-  c2w = views.c2w[i]
-  if views.ray_kind == 'ndc':
-    return camera.ndc_rays(c2w, views.h, views.w, views.focal, near=NDC_NEAR)
-  if views.intrinsics is None and views.ray_kind == 'pinhole':
-    return camera.rays_from_camera(c2w, views.h, views.w, views.focal, views.near, views.far)
-  k = camera.intrinsics(views.focal, views.h, views.w) if views.intrinsics is None else (
-      views.intrinsics[i])
-  plane = 0.0 if views.ray_kind == 'near_origin' else None
-  return camera.rays_from_intrinsics(c2w, k, views.h, views.w, views.near, views.far,
-                                     origin_plane_z=plane)
 
 
 @dataclasses.dataclass(frozen=True)

@@ -148,7 +148,7 @@ def build_model(config=None):
 
 
 def patch_setup(config, train_views):
-  """(PatchCamera, pose pool [M, 4, 4] float32) for RegNeRF's patches, or (None, None) when
+  """(camera.CameraModel, pose pool [M, 4, 4] float32) for RegNeRF's patches, or (None, None) when
   Config.depth_tv_mult is 0. The pool is drawn once, seeded by Config.seed."""
   if config.depth_tv_mult <= 0:
     return None, None
@@ -157,7 +157,7 @@ def patch_setup(config, train_views):
                                   config.random_pose_pool_size, config.seed)
   except ValueError as e:
     raise ConfigError(errors.one_line(e)) from None
-  return random_poses.PatchCamera.from_views(train_views), pool
+  return datasets.camera_model(train_views), pool
 
 
 def example_rays(views):

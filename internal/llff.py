@@ -14,8 +14,9 @@ are scaled by 1 / (0.75 * the smallest near bound), so the nearest bound becomes
 the poses are re-centred with their average pose (`camera.average_pose`: mean position, mean
 backward axis, mean up axis; its inverse is applied). `Views.transform` is this similarity and
 `Views.bounds` the scaled bounds. The focal length is divided by the factor. Rays are in NDC
-(`camera.ndc_rays`, near plane world z = -1, bounds 0 and 1): radii average the row and column
-gaps of the NDC origins and viewdirs are the world directions, not normalized (camera z = -1).
+(ray kind 'ndc' of `camera.CameraModel`: near plane world z = -camera.NDC_NEAR = -1, bounds 0 and
+1): radii average the row and column gaps of the NDC origins and viewdirs are the world
+directions, not normalized (camera z = -1).
 
 Split: every `llff_hold`-th image (ids 0, 8, 16, ... for configs/splits.json's "llff.test_every"
 of 8) is a test view; the train views are the rest, or n of them picked by Python's `round`
@@ -162,7 +163,7 @@ def _ndc_depths(z_depths, c2w, h, w, focal, scale):
     origins, directions = camera.world_rays(c2w[k], h, w, focal)
     points_z = origins[..., 2] + scale * z * directions[..., 2]
     with np.errstate(divide='ignore'):
-      out[k] = np.where(z > 0, 1.0 + datasets.NDC_NEAR / points_z, 0.0)
+      out[k] = np.where(z > 0, 1.0 + camera.NDC_NEAR / points_z, 0.0)
   return out
 
 

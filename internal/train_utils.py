@@ -284,7 +284,7 @@ def make_train_step(model, config, patch_camera=None) -> Callable:
   With Config.depth_tv_mult > 0 (RegNeRF) the step also renders Config.patch_batch_size patches
   of Config.patch_size^2 pixels from random poses: `pose_pool` [M, 4, 4] (drawn once on the host,
   `random_poses.pose_pool`) is an argument, and the poses and patch corners are picked inside the
-  step with a key folded from the step's key; `patch_camera` (a `random_poses.PatchCamera`) is the
+  step with a key folded from the step's key; `patch_camera` (a `camera.CameraModel`) is the
   training views' camera model the patch rays share. Batch and patch rays both get the annealed
   near/far of `near_far_fraction`.
   """
@@ -293,7 +293,7 @@ def make_train_step(model, config, patch_camera=None) -> Callable:
   use_patches = config.depth_tv_mult > 0
   if use_patches and patch_camera is None:
     raise ValueError('Config.depth_tv_mult > 0 needs random patches: pass make_train_step a '
-                     'patch_camera (random_poses.PatchCamera.from_views(train_views)).')
+                     'patch_camera (datasets.camera_model(train_views)).')
   anneal = lambda rays, fraction: anneal_rays(rays, fraction, config.anneal_near_far_mid)
 
   def apply(params, key, rays, point_mask, view_mask):

@@ -1,4 +1,6 @@
 """Tests of internal/camera.py: pixel directions, rays, radii, projection and look-at poses."""
+import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
@@ -188,3 +190,95 @@ def test_average_pose_and_similarity_transforms():
       np.linalg.inv(average)[:3, :3] @ poses[:, :3, 2].T).T, atol=1e-12)
   distances = np.linalg.norm(poses[0, :3, 3] - poses[1, :3, 3])
   assert np.linalg.norm(moved[0, :3, 3] - moved[1, :3, 3]) == pytest.approx(2 * distances)
+
+
+# The ray functions run on numpy (loaders, float64 inside) and jax.numpy (jitted patch sampling,
+# float32): both array modules give the same numbers to float32 precision.
+
+
+def _agree(jnp_value, np_value, rtol=1e-5):
+  """jnp_value is a float32 jax array equal to np_value up to float32 rounding (atol relative to
+  the largest magnitude, for outputs computed by cancellation)."""
+  assert isinstance(jnp_value, jax.Array) and jnp_value.dtype == jnp.float32
+  np_value = np.asarray(np_value, np.float64)
+  np.testing.assert_allclose(np.asarray(jnp_value, np.float64), np_value, rtol=rtol,
+                             atol=rtol * max(np.abs(np_value).max(), 1e-30))
+
+
+# Directions along and across the axes (z = 0: parallel to the z planes), and generic ones.
+AXIS_DIRECTIONS = np.array([[0.0, 0.0, -1.0], [0.0, 0.0, 1.0], [1.0, 0.0, 0.0], [0.0, -1.0, 0.0],
+                            [0.3, -0.4, 0.0], [0.0, 0.0, -0.5], [0.2, 0.1, -1.0],
+                            [-0.7, 0.4, 2e-7], [0.5, -0.5, -1e-3]])
+
+
+def test_unit_and_directions_agree_between_numpy_and_jax():
+  _agree(camera.unit(jnp.asarray(AXIS_DIRECTIONS), jnp), camera.unit(AXIS_DIRECTIONS))
+  h, w = 5, 7
+  rows, cols = camera.pixel_grid(h, w, jnp)
+  np.testing.assert_array_equal(np.stack(camera.pixel_grid(h, w)), np.stack([rows, cols]))
+  _agree(camera.centred_directions(rows, cols, h, w, 3.5, jnp),
+         camera.pixel_directions(h, w, 3.5))
+  k = np.array([[40.0, 0.3, 21.0], [0.0, 38.0, 13.0], [0.0, 0.0, 1.0]])
+  _agree(camera.intrinsic_directions(k, rows, cols, jnp), camera.pixel_directions_k(k, h, w))
+
+
+def test_shift_origins_and_ndc_agree_between_numpy_and_jax():
+  rng = np.random.default_rng(1)
+  origins = rng.normal(size=AXIS_DIRECTIONS.shape) * [0.3, 0.3, 0.1]
+  directions = AXIS_DIRECTIONS
+  j_origins, j_directions = jnp.asarray(origins, jnp.float32), jnp.asarray(directions, jnp.float32)
+  for plane in (0.0, -1.0):
+    j_shifted, j_t = camera.shift_origins(j_origins, j_directions, plane, jnp)
+    shifted, t = camera.shift_origins(origins, directions, plane)
+    _agree(j_shifted, shifted)
+    _agree(j_t, t)
+  j_ndc = camera.convert_to_ndc(j_origins, j_directions, 30.0, 40, 30, xnp=jnp)
+  for j_value, value in zip(j_ndc, camera.convert_to_ndc(origins, directions, 30.0, 40, 30)):
+    assert np.all(np.isfinite(np.asarray(j_value)))
+    _agree(j_value, value)
+
+
+def test_neighbour_gaps_agree_between_numpy_and_jax():
+  rng = np.random.default_rng(2)
+  values = rng.normal(size=(4, 6, 3))
+  for axis, size in ((0, 4), (1, 6)):
+    gaps = camera.neighbour_gaps(lambda r, c: values[r, c], *camera.pixel_grid(4, 6), axis, size)
+    j_values = jnp.asarray(values, jnp.float32)
+    j_gaps = camera.neighbour_gaps(lambda r, c: j_values[r, c], *camera.pixel_grid(4, 6, jnp),
+                                   axis, size, jnp)
+    _agree(j_gaps, gaps)
+  # The last row reuses the gap between the second- and third-to-last rows (see pixel_radii).
+  np.testing.assert_allclose(camera.pixel_radii(values)[-1], camera.pixel_radii(values)[-3])
+
+
+def _axis_poses():
+  """Cameras [4, 4, 4]: looking down -z, down +x (its centre rays parallel to the z planes), up
+  +z, and a generic pose."""
+  down_x = camera.look_at([1.0, 0.5, 0.2], [3.0, 0.5, 0.2])
+  up_z = camera.look_at([0.1, 0.2, -2.0], [0.1, 0.2, 1.0], up=(0.0, 1.0, 0.0))
+  return np.stack([np.eye(4), down_x, up_z, _random_pose(6)])
+
+
+@pytest.mark.parametrize('kind', ['pinhole', 'intrinsics', 'near_origin', 'ndc'])
+def test_pixel_rays_agree_between_numpy_and_jax(kind):
+  """Whole images of odd size (the centre pixel's ray lies on the optical axis) under jit."""
+  h, w, focal = 5, 7, 4.0
+  k = np.array([[4.2, 0.1, 3.6], [0.0, 3.9, 2.4], [0.0, 0.0, 1.0]])
+  model = {
+      'pinhole': camera.CameraModel(h=h, w=w, focal=focal, near=2.0, far=6.0),
+      'intrinsics': camera.CameraModel(h=h, w=w, focal=focal, near=2.0, far=6.0, intrinsics=k),
+      'near_origin': camera.CameraModel(h=h, w=w, focal=focal, near=0.5, far=3.5, intrinsics=k,
+                                        origin_plane_z=0.0),
+      'ndc': camera.CameraModel(h=h, w=w, focal=focal, near=0.0, far=1.0, ndc=True),
+  }[kind]
+  poses = _axis_poses()[:1] if kind == 'ndc' else _axis_poses()  # NDC: forward-facing cameras
+  rows, cols = camera.pixel_grid(h, w, jnp)
+  fn = jax.jit(lambda c2w: camera.pixel_rays(model, c2w[:, None, None], rows, cols, jnp))
+  got = fn(jnp.asarray(poses, jnp.float32))
+  for n, c2w in enumerate(poses):
+    expected = camera.pixel_rays(model, c2w, *camera.pixel_grid(h, w))
+    for field in expected.__dataclass_fields__:
+      _agree(getattr(got, field)[n], getattr(expected, field))
+  centre = camera.pixel_rays(model, np.eye(4), *camera.pixel_grid(h, w))
+  if kind == 'pinhole':  # the identity camera's centre ray is exactly -z
+    np.testing.assert_array_equal(centre.directions[h // 2, w // 2], [0.0, 0.0, -1.0])

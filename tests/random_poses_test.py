@@ -45,7 +45,7 @@ KINDS = ('blender', 'dtu', 'llff')
 def _patches(kind, num_patches=6, pool_size=5):
   views = _views(kind)
   pool = random_poses.pose_pool(kind, views, pool_size, seed=3)
-  cam = random_poses.PatchCamera.from_views(views)
+  cam = datasets.camera_model(views)
   fn = jax.jit(lambda key, pool: random_poses.sample_patches(key, cam, pool, num_patches, P))
   rays, index, rows0, cols0 = jax.device_get(fn(jax.random.key(1), pool))
   return views, pool, rays, index, rows0, cols0
@@ -75,7 +75,9 @@ def test_patch_rays_equal_the_image_rays_of_their_pixels(kind):
 
 def _pixel_coordinates(views, c2w, world_directions):
   """Continuous pixel coordinates [..., 2] (x, y) of world directions seen by camera c2w."""
-  k = random_poses.PatchCamera.from_views(views).intrinsics
+  model = datasets.camera_model(views)
+  k = camera.intrinsics(model.focal, model.h, model.w) if model.intrinsics is None else (
+      model.intrinsics)
   local = world_directions.astype(np.float64) @ c2w[:3, :3].astype(np.float64)
   opencv = local * np.array([1.0, -1.0, -1.0])
   pixels = opencv @ k.T
@@ -164,5 +166,5 @@ def test_pools_are_seeded_and_checked():
   with pytest.raises(ValueError, match="loader 'nope'"):
     random_poses.pose_pool('nope', views, 10)
   with pytest.raises(ValueError, match='patch_size 40'):
-    random_poses.sample_patches(jax.random.key(0), random_poses.PatchCamera.from_views(views),
+    random_poses.sample_patches(jax.random.key(0), datasets.camera_model(views),
                                 a, 2, 40)

@@ -71,10 +71,6 @@ def surface_distance(scene, points):
   return distances.min(axis=0).reshape(np.shape(points)[:-1])
 
 
-def _unit(v):
-  return v / np.linalg.norm(v, axis=-1, keepdims=True)
-
-
 def lambert(normals, light_dir):
   """Lambertian cosine max(0, n . l) [N] for unit normals [N, 3] and light direction [3]."""
   return np.maximum(normals @ light_dir, 0.0)
@@ -86,7 +82,7 @@ def blinn_phong(normals, view_dirs, light_dir, strength, shininess):
   normals and view_dirs (towards the viewer) are unit [N, 3]; light_dir is unit [3]; strength and
   shininess are per ray [N].
   """
-  half = _unit(view_dirs + light_dir)
+  half = camera.unit(view_dirs + light_dir)
   cosine = np.maximum(np.sum(normals * half, axis=-1), 0.0)
   return strength * cosine**shininess * (normals @ light_dir > 0.0)
 
@@ -129,10 +125,10 @@ def _surface_attributes(scene, points, index):
 def _shade(scene, points, directions, index):
   """Colour [M, 3] and viewer-facing normals [M, 3] of hits along unit-less directions [M, 3]."""
   albedo, normals, strength, shininess = _surface_attributes(scene, points, index)
-  to_viewer = -_unit(directions)
+  to_viewer = -camera.unit(directions)
   normals = np.where(np.sum(normals * to_viewer, -1, keepdims=True) < 0.0, -normals, normals)
   light = scene.light
-  light_dir = _unit(np.asarray(light.direction, dtype=np.float64))
+  light_dir = camera.unit(np.asarray(light.direction, dtype=np.float64))
   direct = light.intensity * lambert(normals, light_dir)
   if scene.effects.shadows:
     visible = shadow_visibility(scene, points, normals, light_dir)
