@@ -23,6 +23,7 @@ from internal import parallel
 from internal import render_config
 from internal import render_utils
 from internal import video
+from internal import views as views_lib
 from internal.errors import ConfigError
 from internal.errors import DatasetError
 
@@ -42,9 +43,8 @@ def add_flags(parser):
 
 def scene_bounds(views):
   """(near, far) scene depths: LLFF's per-view bounds when present (its rays are NDC)."""
-  bounds = getattr(views, 'bounds', None)
-  if bounds is not None:
-    return float(np.min(bounds)), float(np.max(bounds))
+  if views.bounds is not None:
+    return float(np.min(views.bounds)), float(np.max(views.bounds))
   return views.near, views.far
 
 
@@ -65,13 +65,13 @@ def frame_views(args, config, rc):
                                             *scene_bounds(train), rc), 'path'
   except (ValueError, FileNotFoundError) as e:
     raise DatasetError(str(e)) from None
-  return render_utils.views_with_cameras(train, poses), name
+  return views_lib.views_with_cameras(train, poses), name
 
 
 def preview(views, factor):
   """`views` at 1 / factor resolution; ConfigError on a bad factor."""
   try:
-    return render_utils.downscale_views(views, factor)
+    return views_lib.downscale_views(views, factor)
   except ValueError as e:
     raise ConfigError(f'--factor: {e}') from None
 
@@ -92,7 +92,7 @@ def make_writer(folder, config, views, rc):
   depth_mode = rc.depth_mode or ('disparity' if config.dataset_loader == 'llff' else 'depth')
   return video.FrameWriter(folder, depth_mode, views.near, views.far, rc.depth_percentiles,
                            rc.depth_min_acc, 1.0 if config.white_background else 0.0, rc.fps,
-                           rc.quality, ndc=getattr(views, 'ray_kind', None) == 'ndc')
+                           rc.quality, ndc=views.ray_kind == 'ndc')
 
 
 def timed(frames, seconds):

@@ -14,10 +14,10 @@ import jax
 import tqdm
 
 from internal import banner
+from internal import batching
 from internal import checkpoints
 from internal import cli
 from internal import config_docs
-from internal import datasets
 from internal import errors
 from internal import evaluation
 from internal import experiment
@@ -29,11 +29,12 @@ from internal import skip_guard
 from internal import stop_signals
 from internal import train_clock
 from internal import train_utils
+from internal import views as views_lib
 
 
 def log_test_render(logger, render_fn, state, test_views, config, step):
   """Renders test view 0 into TensorBoard."""
-  rays = datasets.image_rays(test_views, 0)
+  rays = views_lib.image_rays(test_views, 0)
   out = render_utils.render_image(render_fn, state.params, step, rays, config.render_chunk_size)
   logger.image(step, 'test/rgb', out['rgb'])
   logger.image(step, 'test/rgb_target', test_views.images[0])
@@ -158,7 +159,7 @@ def _train_loop(config, model, mesh, local_batch, train_views, test_views, state
     write_clock(step, seconds)  # so the clock never records a step without its checkpoint.
   # The batch stream depends on (seed, resume step, host), so a resumed run is reproducible and
   # every host draws its own rays of the global batch.
-  sampler = datasets.BatchSampler(datasets.RayDataset.from_views(train_views), local_batch,
+  sampler = batching.BatchSampler(batching.RayDataset.from_views(train_views), local_batch,
                                   config.batching, seed=[config.seed, start, jax.process_index()],
                                   precrop_steps=config.precrop_steps,
                                   precrop_fraction=config.precrop_fraction, start_step=start)
@@ -168,7 +169,7 @@ def _train_loop(config, model, mesh, local_batch, train_views, test_views, state
   step, seconds, saved_step, projected = start, clock.offset, None, False
   put = lambda batch: parallel.shard_batch(batch, mesh)  # on the prefetch thread
   stop.defer()  # From here a SIGTERM / SIGINT stops the loop after the step in flight.
-  with datasets.prefetch(sampler, depth=3, put_fn=put) as batches:
+  with batching.prefetch(sampler, depth=3, put_fn=put) as batches:
     for step in range(start + 1, config.max_steps + 1):
       state, stats = step_fn(state, next(batches), pose_pool)
       seconds = clock.step_done(state, first=step == start + 1)

@@ -21,9 +21,10 @@ from typing import List, Optional, Tuple
 import numpy as np
 from PIL import Image
 
-from internal import datasets
 from internal import dtu
+from internal import errors
 from internal import llff
+from internal import views as views_lib
 
 DATASETS = ('dtu', 'llff', 'blender')
 PAPER_SCENES = {
@@ -101,14 +102,14 @@ def _dtu_calibration(rect):
     try:
       dtu.read_projection(dtu.calibration_path(rect, view_id))
       ok += 1
-    except datasets.DatasetError as e:
+    except errors.DatasetError as e:
       problems.append(str(e).split(';')[0])
   return ok, problems
 
 
 def _dtu_scan(root, rect, scan, mask_dir, factor, calibration_ok):
   """SceneResult of one scan."""
-  splits = datasets.load_splits()['dtu']
+  splits = views_lib.load_splits()['dtu']
   train_ids, test_ids = splits['train_ids'], splits['test_ids']
   result = SceneResult(scan)
   scan_dir = os.path.join(rect, scan)
@@ -248,7 +249,7 @@ def _llff_scene(root, name, folder, factor):
     return result
   try:
     _, hwf, bounds = llff.read_poses_bounds(os.path.join(folder, 'poses_bounds.npy'))
-  except datasets.DatasetError as e:
+  except errors.DatasetError as e:
     result.missing.append(_rel_message(str(e).split(';')[0], root))
     return result
   count = len(hwf)
@@ -274,7 +275,7 @@ def _llff_scene(root, name, folder, factor):
     result.missing.append(f'{_rel(images, root)}/: {len(wrong)} image(s) not about '
                           f'{expected[1]:g}x{expected[0]:g} (hwf / {factor}) ({listed(wrong)})')
   if len(files) == count and not wrong:
-    hold = datasets.load_splits()['llff']['test_every']
+    hold = views_lib.load_splits()['llff']['test_every']
     train = count - len(range(0, count, hold))
     result.views = tuple(v for v in PAPER_VIEWS['llff'] if v <= train)
     if len(result.views) < len(PAPER_VIEWS['llff']):
@@ -295,7 +296,7 @@ def _read_frames(path):
     with open(path) as f:
       frames = json.load(f)['frames']
   except (OSError, ValueError, KeyError, TypeError) as e:
-    raise datasets.DatasetError(f'{path}: not a transforms file ({datasets.one_line(e)})') from e
+    raise errors.DatasetError(f'{path}: not a transforms file ({errors.one_line(e)})') from e
   return frames
 
 
@@ -304,7 +305,7 @@ def _blender_scene(root, name, folder, factor):
   if not os.path.isdir(folder):
     result.absent = True
     return result
-  splits = datasets.load_splits()['blender']
+  splits = views_lib.load_splits()['blender']
   views = PAPER_VIEWS['blender'][0]
   needed = {'train': splits['train_ids'][:views]}
   counts = {}
@@ -316,11 +317,11 @@ def _blender_scene(root, name, folder, factor):
       continue
     try:
       frames = _read_frames(path)
-    except datasets.DatasetError as e:
+    except errors.DatasetError as e:
       result.missing.append(_rel_message(str(e), root))
       continue
     counts[split] = len(frames)
-    ids = needed.get(split, list(datasets.evenly_spaced(len(frames), splits['num_test_views'])))
+    ids = needed.get(split, list(views_lib.evenly_spaced(len(frames), splits['num_test_views'])))
     if max(ids) >= len(frames):
       result.missing.append(f'{_rel(path, root)}: {len(frames)} frames, but the few-shot ids go '
                             f'up to {max(ids)}')

@@ -47,7 +47,10 @@ import imageio.v3 as iio
 import numpy as np
 
 from internal import camera
-from internal import datasets
+from internal import errors
+from internal import image_io
+from internal import views as views_lib
+from internal.errors import DatasetError
 
 NUM_VIEWS = 49  # camera positions per scan; all of them set the re-centring
 NEAR, FAR = 0.5, 3.5
@@ -62,7 +65,7 @@ def scan_number(scan):
   text = str(scan)
   text = text[4:] if text.startswith('scan') else text
   if not text.isdigit():
-    raise datasets.DatasetError(f'scan {scan!r}: pass a DTU scan number such as 8 or "scan8"')
+    raise DatasetError(f'scan {scan!r}: pass a DTU scan number such as 8 or "scan8"')
   return int(text)
 
 
@@ -96,20 +99,20 @@ def mask_path(mask_dir, scan, view_id):
 def read_projection(path):
   """The projection matrix [3, 4] float64 of a calibration file (12 numbers, any whitespace)."""
   if not os.path.isfile(path):
-    raise datasets.DatasetError(f'{path}: calibration file missing; put DTU\'s Calibration/cal18 '
-                                'folder beside the scans folder (data_dir/../Calibration/cal18)')
+    raise DatasetError(f'{path}: calibration file missing; put DTU\'s Calibration/cal18 '
+                       'folder beside the scans folder (data_dir/../Calibration/cal18)')
   try:
     with open(path) as f:
       numbers = [float(x) for x in f.read().split()]
   except (OSError, UnicodeDecodeError, ValueError) as e:
-    raise datasets.DatasetError(f'{path}: not a projection matrix ({datasets.one_line(e)}); '
-                                'restore the file: 3 rows of 4 numbers') from e
+    raise DatasetError(f'{path}: not a projection matrix ({errors.one_line(e)}); '
+                       'restore the file: 3 rows of 4 numbers') from e
   if len(numbers) != 12:
-    raise datasets.DatasetError(f'{path}: holds {len(numbers)} numbers but a projection matrix '
-                                'needs 12 (3 rows of 4); restore the file')
+    raise DatasetError(f'{path}: holds {len(numbers)} numbers but a projection matrix '
+                       'needs 12 (3 rows of 4); restore the file')
   projection = np.asarray(numbers).reshape(3, 4)
   if not np.all(np.isfinite(projection)):
-    raise datasets.DatasetError(f'{path}: projection matrix is not finite; restore the file')
+    raise DatasetError(f'{path}: projection matrix is not finite; restore the file')
   return projection
 
 
@@ -122,11 +125,10 @@ def read_cameras(data_dir, num_views=NUM_VIEWS):
     try:
       k, rotation, t = camera.decompose_projection(projection)
     except ValueError as e:
-      raise datasets.DatasetError(f'{path}: degenerate projection matrix ({e}); restore the '
-                                  'file') from e
+      raise DatasetError(f'{path}: degenerate projection matrix ({e}); restore the file') from e
     for what, focal in (('focal length f_x', k[0, 0]), ('focal length f_y', k[1, 1])):
-      datasets.check_focal(focal, path, view_id, what)
-    datasets.check_rotation(rotation, path, view_id)
+      views_lib.check_focal(focal, path, view_id, what)
+    views_lib.check_rotation(rotation, path, view_id)
     intrinsics.append(k)
     c2w.append(camera.c2w_from_extrinsics(rotation, t))
   return np.stack(intrinsics), np.stack(c2w)
@@ -158,7 +160,7 @@ def downsample_released(x, factor):
 def resize(x, factor, mode='area'):
   """x [N, H, W, ...] downsampled by `factor` in one of RESIZE_MODES (see the module doc)."""
   if mode == 'area':
-    return datasets.downsample(x, factor)
+    return image_io.downsample(x, factor)
   if mode == 'released':
     return downsample_released(x, factor)
   raise ValueError(f'resize mode {mode!r}; use one of {RESIZE_MODES}')
@@ -176,17 +178,16 @@ def resize_depth(depths, factor, mode='area'):
 def read_mask(path, threshold=255):
   """The binarized object mask [H, W] bool of a mask image (see the module doc)."""
   if not os.path.isfile(path):
-    raise datasets.DatasetError(f'{path}: mask missing; pass the idrmasks folder as mask_dir '
-                                f'(scans {", ".join(map(str, MASK_SUBFOLDER_SCANS))} keep theirs '
-                                'in scanN/mask/) or leave mask_dir unset')
+    raise DatasetError(f'{path}: mask missing; pass the idrmasks folder as mask_dir '
+                       f'(scans {", ".join(map(str, MASK_SUBFOLDER_SCANS))} keep theirs '
+                       'in scanN/mask/) or leave mask_dir unset')
   try:
     raw = iio.imread(path, plugin='pillow')
   except Exception as e:  # imageio raises many types for corrupt files.
-    raise datasets.DatasetError(f'{path}: cannot read mask ({datasets.one_line(e)}); restore '
-                                'it') from e
+    raise DatasetError(f'{path}: cannot read mask ({errors.one_line(e)}); restore it') from e
   if raw.dtype not in (np.uint8, np.uint16) or raw.ndim not in (2, 3):
-    raise datasets.DatasetError(f'{path}: mask of dtype {raw.dtype} and shape {raw.shape}; '
-                                'expected an 8- or 16-bit grey or colour PNG')
+    raise DatasetError(f'{path}: mask of dtype {raw.dtype} and shape {raw.shape}; '
+                       'expected an 8- or 16-bit grey or colour PNG')
   values = raw.astype(np.float64) / np.iinfo(raw.dtype).max
   if values.ndim == 3:
     channels = values.shape[-1]
@@ -195,24 +196,24 @@ def read_mask(path, threshold=255):
   return values >= threshold / 255.0 - 1e-9
 
 
-def excluded_ids(splits_file=datasets.SPLITS_FILE, num_views=NUM_VIEWS):
+def excluded_ids(splits_file=views_lib.SPLITS_FILE, num_views=NUM_VIEWS):
   """The view ids in neither the train nor the test list of configs/splits.json ("dtu")."""
-  splits = datasets.load_splits(splits_file)['dtu']
+  splits = views_lib.load_splits(splits_file)['dtu']
   used = set(splits['train_ids']) | set(splits['test_ids'])
   return [i for i in range(num_views) if i not in used]
 
 
 def split_ids(split, num_train_views=None, train_ids=None, test_ids=None,
-              splits_file=datasets.SPLITS_FILE):
+              splits_file=views_lib.SPLITS_FILE):
   """View ids (from 0) of `split`: the first n train ids or the test ids (arguments override the
   "dtu" entry of configs/splits.json; num_train_views None keeps all listed train ids)."""
   if split == 'train':
     if train_ids is None:
-      return datasets.first_ids(datasets.load_splits(splits_file)['dtu']['train_ids'],
-                                num_train_views, splits_file)
-    return datasets.first_ids(train_ids, num_train_views, 'the train_ids argument')
+      return views_lib.first_ids(views_lib.load_splits(splits_file)['dtu']['train_ids'],
+                                 num_train_views, splits_file)
+    return views_lib.first_ids(train_ids, num_train_views, 'the train_ids argument')
   if test_ids is None:
-    return [int(i) for i in datasets.load_splits(splits_file)['dtu']['test_ids']]
+    return [int(i) for i in views_lib.load_splits(splits_file)['dtu']['test_ids']]
   return [int(i) for i in test_ids]
 
 
@@ -222,15 +223,15 @@ def _read_images(scan_dir, ids, light, factor, mode):
   for view_id in ids:
     path = os.path.join(scan_dir, image_file(view_id, light))
     if not os.path.isfile(path):
-      raise datasets.DatasetError(f'{path}: image missing; restore it from the DTU Rectified set '
-                                  'or choose other view ids or light')
-    image = datasets.read_image(path)[..., :3]
+      raise DatasetError(f'{path}: image missing; restore it from the DTU Rectified set '
+                         'or choose other view ids or light')
+    image = image_io.read_image(path)[..., :3]
     if first is None:
       first = (path, image.shape)
-      datasets.check_factor(factor, image.shape, path)
+      image_io.check_factor(factor, image.shape, path)
     elif image.shape != first[1]:
-      raise datasets.DatasetError(f'{path}: image is {image.shape} but {first[0]} is {first[1]}; '
-                                  'all views of a scan must have one size')
+      raise DatasetError(f'{path}: image is {image.shape} but {first[0]} is {first[1]}; '
+                         'all views of a scan must have one size')
     images.append(resize(image[None], factor, mode)[0])
   return np.stack(images).astype(np.float32), first[1][:2]
 
@@ -242,9 +243,9 @@ def _read_depths(scan_dir, ids, shape, factor, mode):
   if not any(present):
     return None
   if not all(present):
-    raise datasets.DatasetError(f'{paths[present.index(False)]}: depth missing while other views '
-                                'have one; regenerate the scan or delete all depth files')
-  return np.stack([resize_depth(datasets.read_depth(p, shape)[None], factor, mode)[0]
+    raise DatasetError(f'{paths[present.index(False)]}: depth missing while other views '
+                       'have one; regenerate the scan or delete all depth files')
+  return np.stack([resize_depth(image_io.read_depth(p, shape)[None], factor, mode)[0]
                    for p in paths])
 
 
@@ -255,8 +256,8 @@ def _read_masks(mask_dir, scan, ids, shape, factor, mode, threshold):
     path = mask_path(mask_dir, scan, view_id)
     mask = read_mask(path, threshold)
     if mask.shape != tuple(shape):
-      raise datasets.DatasetError(f'{path}: mask is {mask.shape} but the images are '
-                                  f'{tuple(shape)}; use the masks of this scan')
+      raise DatasetError(f'{path}: mask is {mask.shape} but the images are '
+                         f'{tuple(shape)}; use the masks of this scan')
     masks.append(resize(mask[None].astype(np.float64), factor, mode)[0] == 1.0)
   return np.stack(masks)
 
@@ -274,23 +275,23 @@ def _ray_depths(z_depths, c2w, intrinsics, h, w, scale):
 def _check_args(split, light, resize_mode, factor, data_dir, scan_dir):
   """Raises DatasetError for unknown options or a missing scan folder."""
   if not isinstance(factor, (int, np.integer)) or factor < 1:
-    raise datasets.DatasetError(f'{data_dir}: factor {factor!r} must be a positive integer')
+    raise DatasetError(f'{data_dir}: factor {factor!r} must be a positive integer')
   if split not in SPLITS:
-    raise datasets.DatasetError(f'{data_dir}: unknown DTU split {split!r}; use one of {SPLITS}')
+    raise DatasetError(f'{data_dir}: unknown DTU split {split!r}; use one of {SPLITS}')
   if str(light) not in LIGHTS:
-    raise datasets.DatasetError(f'{data_dir}: unknown DTU light {light!r}; use one of {LIGHTS}')
+    raise DatasetError(f'{data_dir}: unknown DTU light {light!r}; use one of {LIGHTS}')
   if resize_mode not in RESIZE_MODES:
-    raise datasets.DatasetError(f'{data_dir}: unknown resize_mode {resize_mode!r}; use one of '
-                                f'{RESIZE_MODES}')
+    raise DatasetError(f'{data_dir}: unknown resize_mode {resize_mode!r}; use one of '
+                       f'{RESIZE_MODES}')
   if not os.path.isdir(scan_dir):
-    raise datasets.DatasetError(f'{scan_dir}: scan folder missing; pass as data_dir the folder '
-                                'that holds the scanN/ folders (DTU\'s Rectified; python -m '
-                                'internal.synthetic --format dtu --out DIR writes DIR/Rectified)')
+    raise DatasetError(f'{scan_dir}: scan folder missing; pass as data_dir the folder '
+                       'that holds the scanN/ folders (DTU\'s Rectified; python -m '
+                       'internal.synthetic --format dtu --out DIR writes DIR/Rectified)')
 
 
 def load_dtu(data_dir, split, scan, factor=4, num_train_views=None, train_ids=None,
              test_ids=None, light='3', resize_mode='area', mask_dir=None, mask_threshold=255,
-             near=NEAR, far=FAR, num_scan_views=NUM_VIEWS, splits_file=datasets.SPLITS_FILE):
+             near=NEAR, far=FAR, num_scan_views=NUM_VIEWS, splits_file=views_lib.SPLITS_FILE):
   """Loads one split of a DTU scan (see the module doc for the layout and conventions).
 
   Args:
@@ -316,7 +317,7 @@ def load_dtu(data_dir, split, scan, factor=4, num_train_views=None, train_ids=No
   _check_args(split, light, resize_mode, factor, data_dir, scan_dir)
   light = str(light)
   ids = split_ids(split, num_train_views, train_ids, test_ids, splits_file)
-  datasets.check_ids(ids, num_scan_views, scan_dir, split)
+  views_lib.check_ids(ids, num_scan_views, scan_dir, split)
   all_k, all_c2w = read_cameras(data_dir, num_scan_views)
   transform = normalization(all_c2w)
   c2w = camera.transform_poses(transform, all_c2w[ids])
@@ -328,7 +329,7 @@ def load_dtu(data_dir, split, scan, factor=4, num_train_views=None, train_ids=No
     depths = _ray_depths(depths, c2w, intrinsics, h, w, np.cbrt(np.linalg.det(transform[:3, :3])))
   masks = None if mask_dir is None else _read_masks(mask_dir, scan, ids, full_shape, factor,
                                                     resize_mode, mask_threshold)
-  return datasets.Views(
+  return views_lib.Views(
       images=images, c2w=c2w.astype(np.float32),
       focal=float(np.mean(intrinsics[:, [0, 1], [0, 1]])), h=h, w=w, near=float(near),
       far=float(far), alphas=None, depths=depths,

@@ -15,7 +15,6 @@ import jax
 import numpy as np
 import tqdm
 
-from internal import datasets
 from internal import experiment
 from internal import image_metrics
 from internal import lpips
@@ -23,6 +22,7 @@ from internal import parallel
 from internal import render_utils
 from internal import saved_config
 from internal import train_clock
+from internal import views as views_lib
 from internal.errors import ConfigError
 from internal.errors import DatasetError
 from internal.errors import EvaluationError
@@ -113,7 +113,7 @@ def score(out, views, i, lpips_fn=None, ssim_window='uniform', pseudo_depths=Non
   has one, and with a pseudo ground truth from another run when given (over object pixels when
   the views have masks, else over every pixel).
   """
-  masks = getattr(views, 'masks', None)
+  masks = views.masks
   metrics = {'name': views.names[i]}
   metrics.update(image_metrics.image_metrics_for_view(
       out['rgb'], views.images[i], mask=None if masks is None else masks[i], lpips_fn=lpips_fn,
@@ -236,7 +236,7 @@ class Evaluator:
 
   def _warm_up(self, params, step):
     """Compiles the render function on one chunk, so per-image times are render times."""
-    rays = datasets.image_rays(self.views, 0)
+    rays = views_lib.image_rays(self.views, 0)
     chunk = jax.tree_util.tree_map(lambda x: np.asarray(x)[:1], rays)
     start = time.perf_counter()
     render_utils.render_image(self.render_fn, params, step, chunk, self.config.render_chunk_size)
@@ -256,7 +256,7 @@ class Evaluator:
       for i in range(views.num_images):
         start = time.perf_counter()
         out = render_utils.render_image(self.render_fn, params, step,
-                                        datasets.image_rays(views, i), config.render_chunk_size,
+                                        views_lib.image_rays(views, i), config.render_chunk_size,
                                         progress=bar.update)
         render_seconds = time.perf_counter() - start
         check_finite(out, views.names[i], step)

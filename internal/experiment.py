@@ -9,9 +9,9 @@ import sys
 
 import jax
 
+from internal import blender
 from internal import checkpoints
 from internal import configs
-from internal import datasets
 from internal import dtu
 from internal import errors
 from internal import llff
@@ -21,6 +21,7 @@ from internal import random_poses
 from internal import saved_config
 from internal import train_utils
 from internal import validation
+from internal import views as views_lib
 from internal.errors import ConfigError
 from internal.synthetic import scenes as synthetic_scenes
 from internal.synthetic import writers as synthetic_writers
@@ -33,7 +34,7 @@ def _blender(config, split):
     kwargs.update(num_train_views=config.num_train_views, train_ids=config.train_ids)
   elif split == 'test':
     kwargs.update(num_test_views=config.num_test_views)
-  return datasets.load_blender(config.data_dir, split, **kwargs)
+  return blender.load_blender(config.data_dir, split, **kwargs)
 
 
 def _dtu(config, split):
@@ -157,12 +158,12 @@ def patch_setup(config, train_views):
                                   config.random_pose_pool_size, config.seed)
   except ValueError as e:
     raise ConfigError(errors.one_line(e)) from None
-  return datasets.camera_model(train_views), pool
+  return views_lib.camera_model(train_views), pool
 
 
 def example_rays(views):
   """A handful of rays of view 0, for parameter initialization."""
-  rays = datasets.image_rays(views, 0)
+  rays = views_lib.image_rays(views, 0)
   return jax.tree_util.tree_map(lambda x: x.reshape(-1, x.shape[-1])[:8], rays)
 
 

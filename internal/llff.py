@@ -31,7 +31,10 @@ import os
 import numpy as np
 
 from internal import camera
-from internal import datasets
+from internal import errors
+from internal import image_io
+from internal import views as views_lib
+from internal.errors import DatasetError
 
 BOUND_MARGIN = 0.75  # the nearest bound is scaled to 1 / BOUND_MARGIN
 IMAGE_EXTENSIONS = ('.png', '.jpg', '.jpeg')
@@ -41,29 +44,28 @@ SPLITS = ('train', 'test')
 def read_poses_bounds(path):
   """OpenGL camera-to-world [N, 4, 4], hwf [N, 3] and bounds [N, 2] of poses_bounds.npy."""
   if not os.path.isfile(path):
-    raise datasets.DatasetError(f'{path}: file missing; an LLFF scene folder needs '
-                                'poses_bounds.npy (LLFF\'s imgs2poses.py makes it from COLMAP; '
-                                'python -m internal.synthetic --format llff writes one)')
+    raise DatasetError(f'{path}: file missing; an LLFF scene folder needs '
+                       'poses_bounds.npy (LLFF\'s imgs2poses.py makes it from COLMAP; '
+                       'python -m internal.synthetic --format llff writes one)')
   try:
     table = np.load(path).astype(np.float64)
   except Exception as e:  # np.load raises many types for corrupt files.
-    raise datasets.DatasetError(f'{path}: cannot read ({datasets.one_line(e)}); regenerate '
-                                'it') from e
+    raise DatasetError(f'{path}: cannot read ({errors.one_line(e)}); regenerate it') from e
   if table.ndim != 2 or table.shape[1] != 17 or len(table) == 0:
-    raise datasets.DatasetError(f'{path}: array of shape {table.shape}; poses_bounds.npy must be '
-                                '[N, 17] (a 3x5 pose and 2 bounds per image); regenerate it')
+    raise DatasetError(f'{path}: array of shape {table.shape}; poses_bounds.npy must be '
+                       '[N, 17] (a 3x5 pose and 2 bounds per image); regenerate it')
   if not np.all(np.isfinite(table)):
-    raise datasets.DatasetError(f'{path}: holds non-finite numbers; regenerate it')
+    raise DatasetError(f'{path}: holds non-finite numbers; regenerate it')
   matrices, bounds = table[:, :15].reshape(-1, 3, 5), table[:, 15:]
   if np.any(bounds <= 0):
-    raise datasets.DatasetError(f'{path}: depth bounds must be positive; regenerate it')
+    raise DatasetError(f'{path}: depth bounds must be positive; regenerate it')
   for k, matrix in enumerate(matrices):  # Intrinsics and rotation of every frame (row).
     height, width, focal = matrix[:, 4]
     if not (height >= 1 and width >= 1):
-      raise datasets.DatasetError(f'{path}: frame {k} has image size {height:g}x{width:g}; it '
-                                  'must be at least 1x1 pixels; regenerate it')
-    datasets.check_focal(focal, path, k)
-    datasets.check_rotation(matrix[:, :3], path, k)
+      raise DatasetError(f'{path}: frame {k} has image size {height:g}x{width:g}; it '
+                         'must be at least 1x1 pixels; regenerate it')
+    views_lib.check_focal(focal, path, k)
+    views_lib.check_rotation(matrix[:, :3], path, k)
   down, right, back = matrices[:, :, 0], matrices[:, :, 1], matrices[:, :, 2]
   c2w = np.tile(np.eye(4), (len(table), 1, 1))
   c2w[:, :3, 0], c2w[:, :3, 1], c2w[:, :3, 2], c2w[:, :3, 3] = right, -down, back, matrices[:, :, 3]
@@ -90,7 +92,7 @@ def list_images(folder, data_dir, factor):
            f'downsample the originals in {os.path.join(data_dir, "images")} by {factor} into it '
            f'(e.g. mogrify -path {folder} -resize {100 / factor:g}% images/*) or pick another '
            'factor')
-    raise datasets.DatasetError(f'{folder}: image folder missing; {fix}')
+    raise DatasetError(f'{folder}: image folder missing; {fix}')
   return sorted(f for f in os.listdir(folder) if f.lower().endswith(IMAGE_EXTENSIONS))
 
 
@@ -100,16 +102,16 @@ def train_subset(rest, num_views):
   if num_views is None:
     return list(rest)
   if not 1 <= num_views <= len(rest):
-    raise datasets.DatasetError(f'asked for {num_views} LLFF train views but only {len(rest)} '
-                                f'non-test images exist; use 1 <= num_train_views <= {len(rest)}')
+    raise DatasetError(f'asked for {num_views} LLFF train views but only {len(rest)} '
+                       f'non-test images exist; use 1 <= num_train_views <= {len(rest)}')
   return [rest[int(round(float(x)))] for x in np.linspace(0, len(rest) - 1, num_views)]
 
 
 def split_ids(split, num_images, num_train_views=None, train_ids=None, test_ids=None,
-              llff_hold=None, splits_file=datasets.SPLITS_FILE):
+              llff_hold=None, splits_file=views_lib.SPLITS_FILE):
   """Image ids of `split` (see the module doc); llff_hold None reads "llff.test_every"."""
   if test_ids is None:
-    hold = llff_hold or datasets.load_splits(splits_file)['llff']['test_every']
+    hold = llff_hold or views_lib.load_splits(splits_file)['llff']['test_every']
     test = list(range(0, num_images, int(hold)))
   else:
     test = [int(i) for i in test_ids]
@@ -117,11 +119,11 @@ def split_ids(split, num_images, num_train_views=None, train_ids=None, test_ids=
     return test
   if train_ids is None:
     return train_subset([i for i in range(num_images) if i not in test], num_train_views)
-  ids = datasets.first_ids(train_ids, num_train_views, 'the train_ids argument')
+  ids = views_lib.first_ids(train_ids, num_train_views, 'the train_ids argument')
   overlap = sorted(set(ids) & set(test))
   if overlap:
-    raise datasets.DatasetError(f'the train_ids argument: ids {overlap} are test views; choose '
-                                'train ids among the others or pass test_ids')
+    raise DatasetError(f'the train_ids argument: ids {overlap} are test views; choose '
+                       'train ids among the others or pass test_ids')
   return ids
 
 
@@ -131,29 +133,29 @@ def _read_images(folder, files, hwf, factor):
   expected = np.asarray(hwf[:2], dtype=np.float64) / factor
   for name in files:
     path = os.path.join(folder, name)
-    image = datasets.read_image(path)[..., :3]
+    image = image_io.read_image(path)[..., :3]
     if images and image.shape != images[0].shape:
-      raise datasets.DatasetError(f'{path}: image is {image.shape} but {files[0]} is '
-                                  f'{images[0].shape}; all images must have one size')
+      raise DatasetError(f'{path}: image is {image.shape} but {files[0]} is '
+                         f'{images[0].shape}; all images must have one size')
     if np.any(np.abs(np.asarray(image.shape[:2]) - expected) > 1.0):
-      raise datasets.DatasetError(f'{path}: image is {image.shape[0]}x{image.shape[1]} but '
-                                  f'poses_bounds.npy says {hwf[0]:g}x{hwf[1]:g}, i.e. about '
-                                  f'{expected[0]:g}x{expected[1]:g} at factor {factor}; use '
-                                  'the folder that matches the factor')
+      raise DatasetError(f'{path}: image is {image.shape[0]}x{image.shape[1]} but '
+                         f'poses_bounds.npy says {hwf[0]:g}x{hwf[1]:g}, i.e. about '
+                         f'{expected[0]:g}x{expected[1]:g} at factor {factor}; use '
+                         'the folder that matches the factor')
     images.append(image)
   return np.stack(images).astype(np.float32)
 
 
 def _read_depths(folder, files, shape):
-  """z-depths [n, h, w] (files' units) beside the images, or None when there are none."""
-  paths = [datasets.depth_path(os.path.join(folder, name)) for name in files]
+  """z-depths [n, h, w] float64 (files' units) beside the images, or None when there are none."""
+  paths = [image_io.depth_path(os.path.join(folder, name)) for name in files]
   present = [os.path.isfile(p) for p in paths]
   if not any(present):
     return None
   if not all(present):
-    raise datasets.DatasetError(f'{paths[present.index(False)]}: depth missing while other images '
-                                'have one; regenerate the scene or delete all depth files')
-  return np.stack([datasets.read_depth(p, shape) for p in paths]).astype(np.float64)
+    raise DatasetError(f'{paths[present.index(False)]}: depth missing while other images '
+                       'have one; regenerate the scene or delete all depth files')
+  return np.stack([image_io.read_depth(p, shape) for p in paths]).astype(np.float64)
 
 
 def _ndc_depths(z_depths, c2w, h, w, focal, scale):
@@ -168,7 +170,7 @@ def _ndc_depths(z_depths, c2w, h, w, focal, scale):
 
 
 def load_llff(data_dir, split, factor=8, num_train_views=None, train_ids=None, test_ids=None,
-              llff_hold=None, splits_file=datasets.SPLITS_FILE):
+              llff_hold=None, splits_file=views_lib.SPLITS_FILE):
   """Loads one split of an LLFF scene folder (see the module doc for layout and conventions).
 
   Args:
@@ -184,18 +186,18 @@ def load_llff(data_dir, split, factor=8, num_train_views=None, train_ids=None, t
     `Views` with ray_kind 'ndc' (near 0, far 1), `transform` and the scaled `bounds`.
   """
   if split not in SPLITS:
-    raise datasets.DatasetError(f'{data_dir}: unknown LLFF split {split!r}; use one of {SPLITS}')
+    raise DatasetError(f'{data_dir}: unknown LLFF split {split!r}; use one of {SPLITS}')
   if not isinstance(factor, (int, np.integer)) or factor < 1:
-    raise datasets.DatasetError(f'{data_dir}: factor {factor!r} must be a positive integer')
+    raise DatasetError(f'{data_dir}: factor {factor!r} must be a positive integer')
   source = os.path.join(data_dir, 'poses_bounds.npy')
   all_c2w, hwf, all_bounds = read_poses_bounds(source)
   folder = image_folder(data_dir, factor)
   files = list_images(folder, data_dir, factor)
   if len(files) != len(all_c2w):
-    raise datasets.DatasetError(f'{folder}: holds {len(files)} images but {source} has '
-                                f'{len(all_c2w)} poses; the two must match one to one')
+    raise DatasetError(f'{folder}: holds {len(files)} images but {source} has '
+                       f'{len(all_c2w)} poses; the two must match one to one')
   ids = split_ids(split, len(files), num_train_views, train_ids, test_ids, llff_hold, splits_file)
-  datasets.check_ids(ids, len(files), folder, split)
+  views_lib.check_ids(ids, len(files), folder, split)
   transform = normalization(all_c2w, all_bounds)
   scale = np.cbrt(np.linalg.det(transform[:3, :3]))
   c2w = camera.transform_poses(transform, all_c2w[ids])
@@ -205,7 +207,7 @@ def load_llff(data_dir, split, factor=8, num_train_views=None, train_ids=None, t
   depths = _read_depths(folder, [files[i] for i in ids], (h, w))
   if depths is not None:
     depths = _ndc_depths(depths, c2w, h, w, focal, scale)
-  return datasets.Views(
+  return views_lib.Views(
       images=images, c2w=c2w.astype(np.float32), focal=focal, h=h, w=w, near=0.0, far=1.0,
       alphas=None, depths=depths,
       names=tuple(f'{os.path.basename(folder)}/{files[i]}' for i in ids), ids=np.asarray(ids),

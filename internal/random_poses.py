@@ -16,10 +16,10 @@ rng) -> c2w [n, 4, 4]`, from the training views (OpenGL camera axes, the loaders
     the scene's depth bounds in front of the average camera), with its up direction.
 
 Patch rays are built inside the jitted step (jnp, float32) from a pool and the training views'
-camera model (`datasets.camera_model(train_views)`: the same image size, bounds and ray kind, NDC
+camera model (`views.camera_model(train_views)`: the same image size, bounds and ray kind, NDC
 for LLFF, and the mean of per-view intrinsics) by `sample_patches`: each patch is a contiguous
 P x P block of pixels of one random pose, its rays made by `camera.pixel_rays`, the function that
-makes the views' own rays (`datasets.image_rays`), so they equal the rays of that pixel block of a
+makes the views' own rays (`views.image_rays`), so they equal the rays of that pixel block of a
 view with that pose to float32 rounding.
 """
 import jax
@@ -125,7 +125,7 @@ def patch_rays(model, c2w, rows0, cols0, patch_size):
 
 def sample_patches(key, model, pool, num_patches, patch_size):
   """`num_patches` random P x P patches of random poses of `pool` [M, 4, 4] (traced) seen by the
-  training views' `camera.CameraModel` (`datasets.camera_model(train_views)`).
+  training views' `camera.CameraModel` (`views.camera_model(train_views)`).
 
   Returns:
     (rays [N, P, P, ...], pose indices [N], top-left rows [N], top-left cols [N]).

@@ -1,15 +1,13 @@
 """Deterministic rendering of whole images in fixed-size chunks (memory bounded by the chunk)."""
-import dataclasses
-
 import jax
 import jax.numpy as jnp
 import numpy as np
 import tqdm
 
-from internal import datasets
 from internal import parallel
 from internal import rendering
 from internal import train_utils
+from internal import views as views_lib
 
 # Per-ray outputs kept when rendering images; per-sample arrays are dropped inside the jit.
 IMAGE_KEYS = ('rgb', 'acc', 'distance', 'distance_median', 'normals')
@@ -85,55 +83,5 @@ def render_views(render_fn, params, step, views, chunk_size, desc='render'):
   with tqdm.tqdm(total=views.num_images, desc=desc, unit='frame', dynamic_ncols=True,
                  bar_format=bar_format) as bar:
     for i in range(views.num_images):
-      yield render_image(render_fn, params, step, datasets.image_rays(views, i), chunk_size,
+      yield render_image(render_fn, params, step, views_lib.image_rays(views, i), chunk_size,
                          progress=lambda count: bar.update(count / pixels))
-
-
-def _replace(views, **changes):
-  """dataclasses.replace of the `Views` fields this version of Views has."""
-  names = {f.name for f in dataclasses.fields(views)}
-  return dataclasses.replace(views, **{k: v for k, v in changes.items() if k in names})
-
-
-def views_with_cameras(views, c2w):
-  """`views` (intrinsics, bounds, ray kind) seen from the cameras c2w [N, 4, 4], no ground truth.
-
-  The images are a broadcast black placeholder (no memory), so `num_images` is N; rays still come
-  from `datasets.image_rays`, as for the dataset's own views. Per-view intrinsics become their
-  mean for every new camera.
-  """
-  c2w = np.asarray(c2w, np.float32)
-  n = len(c2w)
-  placeholder = np.broadcast_to(np.zeros((1, 1, 1, 3), np.float32), (n, views.h, views.w, 3))
-  intrinsics = getattr(views, 'intrinsics', None)
-  if intrinsics is not None:
-    intrinsics = np.broadcast_to(np.mean(intrinsics, axis=0), (n, 3, 3)).astype(np.float32)
-  return _replace(views, images=placeholder, c2w=c2w, alphas=None, depths=None, masks=None,
-                  bounds=None, intrinsics=intrinsics,
-                  names=tuple(f'frame_{i:04d}' for i in range(n)), ids=np.arange(n))
-
-
-def downscale_views(views, factor):
-  """`views` at 1 / factor resolution for previews: h // factor, w // factor, focal / factor.
-
-  Ground-truth images, opacities, masks and depths are block-averaged (after cropping to a
-  multiple of the factor) and per-view intrinsics scaled, so they stay aligned with the rays.
-  """
-  if factor == 1:
-    return views
-  if not isinstance(factor, int) or factor < 1 or factor > min(views.h, views.w):
-    raise ValueError(f'preview factor {factor!r} must be an integer in '
-                     f'[1, {min(views.h, views.w)}]')
-  h, w = views.h // factor, views.w // factor
-
-  def shrink(x, fn=datasets.downsample):
-    return None if x is None else fn(np.asarray(x)[:, :h * factor, :w * factor], factor)
-  masks, intrinsics = getattr(views, 'masks', None), getattr(views, 'intrinsics', None)
-  if masks is not None:
-    masks = shrink(masks.astype(np.float32)) >= 0.5
-  if intrinsics is not None:
-    intrinsics = np.array(intrinsics, np.float32)
-    intrinsics[:, :2] /= factor  # f and the principal point, in continuous pixel coordinates.
-  return _replace(views, images=shrink(views.images), alphas=shrink(views.alphas),
-                  depths=shrink(views.depths, datasets.downsample_depth), masks=masks,
-                  intrinsics=intrinsics, focal=views.focal / factor, h=h, w=w)

@@ -293,7 +293,7 @@ def make_train_step(model, config, patch_camera=None) -> Callable:
   use_patches = config.depth_tv_mult > 0
   if use_patches and patch_camera is None:
     raise ValueError('Config.depth_tv_mult > 0 needs random patches: pass make_train_step a '
-                     'patch_camera (datasets.camera_model(train_views)).')
+                     'patch_camera (views.camera_model(train_views)).')
   anneal = lambda rays, fraction: anneal_rays(rays, fraction, config.anneal_near_far_mid)
 
   def apply(params, key, rays, point_mask, view_mask):

@@ -12,7 +12,7 @@ import typing
 
 import numpy as np
 
-from internal import datasets
+from internal import batching
 from internal import dtu
 from internal import encoding
 from internal import freq_reg
@@ -168,7 +168,7 @@ def validate_config(config, loaders, model_names, require_data=True):
   c.one_of('dtu_resize_mode', dtu.RESIZE_MODES)
   c.text('dtu_mask_dir')
   c.at_least('llff_hold', 1, optional=True)
-  c.one_of('batching', datasets.BATCHING_MODES)
+  c.one_of('batching', batching.BATCHING_MODES)
   c.at_least('batch_size', 1)
   c.at_least('grad_accum_steps', 1)
   if config.batch_size % config.grad_accum_steps:

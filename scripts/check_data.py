@@ -12,7 +12,7 @@ import os
 import sys
 
 from internal import data_check
-from internal import datasets
+from internal import errors
 
 
 def parse_args(argv):
@@ -38,7 +38,7 @@ def main(argv=None):
   try:
     report = data_check.check(args.dataset, args.data_dir, args.scenes, args.mask_dir,
                               args.factor)
-  except datasets.DatasetError as e:
+  except errors.DatasetError as e:
     sys.exit(f'error: {e}')
   print(data_check.format_report(report))
   return 0 if report.complete else 1

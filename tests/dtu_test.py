@@ -7,8 +7,10 @@ import numpy as np
 import pytest
 
 from internal import camera
-from internal import datasets
 from internal import dtu
+from internal import errors
+from internal import image_io
+from internal import views as views_lib
 from internal.synthetic import raycast
 from internal.synthetic import scenes
 from internal.synthetic import writers
@@ -45,7 +47,7 @@ def _random_camera(seed):
 
 
 def test_splits_file_holds_the_pixelnerf_protocol():
-  splits = datasets.load_splits()['dtu']
+  splits = views_lib.load_splits()['dtu']
   assert splits['train_ids'] == TRAIN_IDS
   assert splits['test_ids'] == TEST_IDS
   assert splits['test_scans'] == TEST_SCANS
@@ -108,7 +110,7 @@ def test_train_split_reads_the_listed_views(root, num_views):
   np.testing.assert_array_equal(views.ids, ids)
   assert views.images.shape == (num_views, 15, 20, 3) and views.images.dtype == np.float32
   full = iio.imread(os.path.join(data_dir, 'scan8', f'rect_{ids[-1] + 1:03d}_3_r5000.png'))
-  np.testing.assert_allclose(views.images[-1], datasets.downsample(full[None] / 255.0, 4)[0],
+  np.testing.assert_allclose(views.images[-1], image_io.downsample(full[None] / 255.0, 4)[0],
                              atol=1e-6)
   assert (views.near, views.far, views.ray_kind) == (0.5, 3.5, 'near_origin')
   assert views.masks is None
@@ -141,7 +143,7 @@ def test_poses_are_recentred_and_scaled(root):
 
 def _file_frame_rays(views, k):
   """float64 origins and directions [H, W, 3] of view k's rays in the files' world frame."""
-  rays = datasets.image_rays(views, k)
+  rays = views_lib.image_rays(views, k)
   inverse = np.linalg.inv(views.transform)
   origins = np.asarray(rays.origins, np.float64) @ inverse[:3, :3].T + inverse[:3, 3]
   return origins, np.asarray(rays.directions, np.float64) @ inverse[:3, :3].T
@@ -152,7 +154,7 @@ def test_rays_hit_the_analytic_scene_at_the_stored_depth(root):
   views = dtu.load_dtu(data_dir, 'train', 8, factor=1, num_train_views=3)
   rng = np.random.default_rng(0)
   for k in range(3):
-    rays = datasets.image_rays(views, k)
+    rays = views_lib.image_rays(views, k)
     np.testing.assert_allclose(rays.origins[..., 2], 0.0, atol=1e-5)  # near_origin
     fy = views.intrinsics[k, 1, 1]
     np.testing.assert_allclose(rays.radii, 2 / np.sqrt(12) / fy, rtol=1e-4)
@@ -178,8 +180,8 @@ def test_downsampled_intrinsics_average_the_full_resolution_rays(root):
   assert quarter.intrinsics[0, 0, 2] == pytest.approx(cx / 4)
   assert quarter.intrinsics[0, 1, 2] - 0.5 == pytest.approx(((cy - 0.5) + 0.5) / 4 - 0.5)
   for k in range(2):
-    fine = datasets.image_rays(full, k).directions.astype(np.float64)
-    coarse = datasets.image_rays(quarter, k).directions.astype(np.float64)
+    fine = views_lib.image_rays(full, k).directions.astype(np.float64)
+    coarse = views_lib.image_rays(quarter, k).directions.astype(np.float64)
     blocks = fine.reshape(15, 4, 20, 4, 3).mean(axis=(1, 3))
     np.testing.assert_allclose(coarse, blocks, atol=1e-6)
 
@@ -352,7 +354,7 @@ BREAKS = [_break_missing_scan, _break_missing_image, _break_missing_calibration,
 def test_bad_inputs_raise_dataset_error_naming_the_file(broken_root, damage):
   kwargs, file_name = damage(broken_root)
   kwargs = {'scan': 8, **kwargs}
-  with pytest.raises(datasets.DatasetError) as info:
+  with pytest.raises(errors.DatasetError) as info:
     dtu.load_dtu(os.path.join(broken_root, 'Rectified'), 'train', **kwargs)
   message = str(info.value)
   assert file_name in message

@@ -9,7 +9,7 @@ import time
 import numpy as np
 import pytest
 
-from internal import datasets
+from internal import blender
 from internal import logging_utils
 from internal.synthetic import scenes
 from internal.synthetic import writers
@@ -100,8 +100,8 @@ def test_eval_beats_a_constant_colour(trained_run, scene_dir):
     metrics = json.load(f)
   assert metrics['mean']['step'] == MAX_STEPS
   assert len(metrics['per_image']) == 4
-  test = datasets.load_blender(scene_dir, 'test', num_test_views=4)
-  train = datasets.load_blender(scene_dir, 'train', num_train_views=8)
+  test = blender.load_blender(scene_dir, 'test', num_test_views=4)
+  train = blender.load_blender(scene_dir, 'train', num_train_views=8)
   constant = train.images.reshape(-1, 3).mean(0)
   constant_psnr = np.mean([-10 * np.log10(np.mean((img - constant)**2)) for img in test.images])
   assert metrics['mean']['psnr'] > constant_psnr + 3.0, (metrics['mean'], constant_psnr)

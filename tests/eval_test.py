@@ -30,13 +30,6 @@ def test_score_adds_object_metrics_only_with_masks():
   assert masked['psnr'] == plain['psnr']
 
 
-def test_views_without_a_masks_field_score_full_image_metrics():
-  views = fake_views(None)
-  del views.masks  # datasets.Views before the DTU loader adds the field
-  metrics = evaluation.score({'rgb': views.images[0]}, views, 0, lpips_fn=None)
-  assert metrics['psnr'] == pytest.approx(100.0) and metrics['lpips'] is None
-
-
 @pytest.mark.parametrize('bindings, method', [
     ({}, 'freenerf'), ({'freq_reg': False}, 'freenerf'),
     ({'freq_reg': False, 'occ_reg_mult': 0.0}, 'mipnerf'),

@@ -6,9 +6,11 @@ import imageio.v3 as iio
 import numpy as np
 import pytest
 
+from internal import batching
 from internal import camera
-from internal import datasets
+from internal import errors
 from internal import llff
+from internal import views as views_lib
 from internal.synthetic import raycast
 from internal.synthetic import scenes
 from internal.synthetic import writers
@@ -112,9 +114,9 @@ def test_split_ids():
   assert llff.split_ids('test', NUM_VIEWS, llff_hold=5) == [0, 5, 10, 15, 20]
   assert llff.split_ids('train', 6, test_ids=[2], train_ids=[4, 0, 5], num_train_views=2) == [4, 0]
   assert llff.split_ids('train', 6, test_ids=[2, 3]) == [0, 1, 4, 5]
-  with pytest.raises(datasets.DatasetError, match='test views'):
+  with pytest.raises(errors.DatasetError, match='test views'):
     llff.split_ids('train', NUM_VIEWS, train_ids=[1, 8])
-  assert datasets.load_splits()['llff']['test_every'] == 8
+  assert views_lib.load_splits()['llff']['test_every'] == 8
 
 
 def test_loader_picks_the_split_files(scene_dir):
@@ -154,7 +156,7 @@ def test_rays_through_ndc_and_back_hit_the_scene_at_the_stored_depth(scene_dir):
   views = llff.load_llff(scene_dir, 'train', factor=1, num_train_views=3)
   inverse = np.linalg.inv(views.transform)
   for k in range(3):
-    rays = datasets.image_rays(views, k)
+    rays = views_lib.image_rays(views, k)
     o, d = np.asarray(rays.origins, np.float64), np.asarray(rays.directions, np.float64)
     start = camera.ndc_to_world(o, views.focal, views.w, views.h)
     mid = camera.ndc_to_world(o + 0.5 * d, views.focal, views.w, views.h)
@@ -170,7 +172,7 @@ def test_rays_through_ndc_and_back_hit_the_scene_at_the_stored_depth(scene_dir):
 
 def test_ray_fields_follow_the_release(scene_dir):
   views = llff.load_llff(scene_dir, 'train', factor=4, num_train_views=2)
-  rays = datasets.image_rays(views, 1)
+  rays = views_lib.image_rays(views, 1)
   world_o, world_d = camera.world_rays(views.c2w[1], views.h, views.w, views.focal)
   np.testing.assert_allclose(rays.viewdirs, world_d, rtol=1e-6)  # not normalized
   lengths = np.linalg.norm(rays.viewdirs, axis=-1)
@@ -181,14 +183,14 @@ def test_ray_fields_follow_the_release(scene_dir):
   np.testing.assert_allclose(rays.radii, camera.ndc_radii(ndc_o), rtol=1e-5)
   np.testing.assert_array_equal(rays.near, 0.0)
   np.testing.assert_array_equal(rays.far, 1.0)
-  dataset = datasets.RayDataset.from_views(views)
+  dataset = batching.RayDataset.from_views(views)
   assert dataset.rays.origins.shape == (2 * 12 * 16, 3)
 
 
 def test_downsampled_depths_agree_with_the_centre_rays(scene_dir):
   views = llff.load_llff(scene_dir, 'test', factor=4)
   for k in range(views.num_images):
-    rays = datasets.image_rays(views, k)
+    rays = views_lib.image_rays(views, k)
     o, d = np.asarray(rays.origins, np.float64), np.asarray(rays.directions, np.float64)
     start = camera.ndc_to_world(o, views.focal, views.w, views.h)
     mid = camera.ndc_to_world(o + 0.5 * d, views.focal, views.w, views.h)
@@ -282,7 +284,7 @@ BREAKS = [_break_missing_poses, _break_poses_shape, _break_corrupt_poses, _break
 @pytest.mark.parametrize('damage', BREAKS, ids=[b.__name__[7:] for b in BREAKS])
 def test_bad_inputs_raise_dataset_error_naming_the_file(broken_dir, damage):
   kwargs, file_name = damage(broken_dir)
-  with pytest.raises(datasets.DatasetError) as info:
+  with pytest.raises(errors.DatasetError) as info:
     llff.load_llff(broken_dir, 'train', **{'factor': 2, **kwargs})
   message = str(info.value)
   assert file_name in message
@@ -290,8 +292,8 @@ def test_bad_inputs_raise_dataset_error_naming_the_file(broken_dir, damage):
 
 
 def test_error_messages_say_how_to_fix(broken_dir):
-  with pytest.raises(datasets.DatasetError, match='downsample the originals'):
+  with pytest.raises(errors.DatasetError, match='downsample the originals'):
     llff.load_llff(broken_dir, 'train', factor=8)
   os.remove(os.path.join(broken_dir, 'images_2', 'image009.png'))
-  with pytest.raises(datasets.DatasetError, match='holds 9 images but .* has 10 poses'):
+  with pytest.raises(errors.DatasetError, match='holds 9 images but .* has 10 poses'):
     llff.load_llff(broken_dir, 'train', factor=2)

@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 
 import train as train_script
+from internal import batching
 from internal import checkpoints
 from internal import configs
-from internal import datasets
 from internal import encoding
 from internal import models
 from internal import nerf_model
@@ -174,20 +174,20 @@ def test_exponential_learning_rate():
 
 
 def test_centre_crop_is_nerfs():
-  pixels = datasets.centre_crop_pixels(400, 400, 0.5)
+  pixels = batching.centre_crop_pixels(400, 400, 0.5)
   rows, cols = pixels // 400, pixels % 400
   assert (rows.min(), rows.max(), cols.min(), cols.max()) == (100, 299, 100, 299)
   assert len(pixels) == 200 * 200
   with pytest.raises(ValueError, match='precrop_fraction'):
-    datasets.centre_crop_pixels(8, 8, 0.0)
+    batching.centre_crop_pixels(8, 8, 0.0)
 
 
-@pytest.mark.parametrize('mode', datasets.BATCHING_MODES)
+@pytest.mark.parametrize('mode', batching.BATCHING_MODES)
 @pytest.mark.parametrize('start_step', [0, 2])
 def test_precrop_draws_from_the_centre_for_the_first_steps(mode, start_step):
   h, w, num_images = 8, 12, 3
-  data = datasets.RayDataset(rays=None, rgb=None, num_images=num_images, h=h, w=w)
-  sampler = datasets.BatchSampler(data, 500, mode, seed=1, precrop_steps=4, precrop_fraction=0.5,
+  data = batching.RayDataset(rays=None, rgb=None, num_images=num_images, h=h, w=w)
+  sampler = batching.BatchSampler(data, 500, mode, seed=1, precrop_steps=4, precrop_fraction=0.5,
                                   start_step=start_step)
   for step in range(start_step + 1, 9):
     indices = sampler.sample_indices()
@@ -201,8 +201,8 @@ def test_precrop_draws_from_the_centre_for_the_first_steps(mode, start_step):
       assert not np.all(inside), step
     if mode == 'all_images':
       assert len(np.unique(indices // (h * w))) == num_images
-  plain = datasets.BatchSampler(data, 500, mode, seed=1)
-  crop_off = datasets.BatchSampler(data, 500, mode, seed=1, precrop_steps=0)
+  plain = batching.BatchSampler(data, 500, mode, seed=1)
+  crop_off = batching.BatchSampler(data, 500, mode, seed=1, precrop_steps=0)
   np.testing.assert_array_equal(plain.sample_indices(), crop_off.sample_indices())
 
 

@@ -7,7 +7,7 @@ import pytest
 import eval as eval_script
 import train as train_script
 from internal import configs
-from internal import datasets
+from internal import errors
 from internal.synthetic import scenes
 from internal.synthetic import writers
 
@@ -67,5 +67,5 @@ def test_pseudo_ground_truth_depth(tmp_path):
       common[:2] + TINY + ['Config.factor = 1', 'Config.num_test_views = 3',
                            'Config.synthetic_scene = None',
                            f"Config.pseudo_depth_dir = '{tmp_path}/run'"])
-  with pytest.raises(datasets.DatasetError, match='other test views'):
+  with pytest.raises(errors.DatasetError, match='other test views'):
     eval_script.evaluate(mismatched)

@@ -6,9 +6,8 @@ import numpy as np
 import pytest
 
 from internal import camera
-from internal import datasets
 from internal import random_poses
-from internal import render_utils
+from internal import views as views_lib
 
 P = 8
 
@@ -19,23 +18,23 @@ def _views(kind):
   if kind == 'blender':
     eyes = [[4.0, 0.0, 1.0], [0.0, 3.8, 1.8], [-2.0, -3.0, 1.5]]
     c2w = np.stack([camera.look_at(e, [0.0, 0.0, 0.0]) for e in eyes])
-    return datasets.Views(images=np.zeros((3, 16, 16, 3), np.float32), c2w=c2w.astype(np.float32),
-                          focal=20.0, h=16, w=16, near=2.0, far=6.0, **common)
+    return views_lib.Views(images=np.zeros((3, 16, 16, 3), np.float32), c2w=c2w.astype(np.float32),
+                           focal=20.0, h=16, w=16, near=2.0, far=6.0, **common)
   if kind == 'dtu':
     focus = np.array([0.0, 0.0, -1.2])
     eyes = [[-0.3, -0.1, 0.1], [0.6, 0.0, 0.0], [-0.7, 0.3, -0.1]]
     c2w = np.stack([camera.look_at(e, focus, up=(0.0, 1.0, 0.0)) for e in eyes])
     k = np.array([[30.0, 0.2, 15.2], [0.0, 32.0, 11.7], [0.0, 0.0, 1.0]])
     intrinsics = np.stack([k, k * [[1.02], [0.98], [1.0]], k]).astype(np.float32)
-    return datasets.Views(images=np.zeros((3, 24, 32, 3), np.float32), c2w=c2w.astype(np.float32),
-                          focal=31.0, h=24, w=32, near=0.5, far=3.5, intrinsics=intrinsics,
-                          ray_kind='near_origin', **common)
+    return views_lib.Views(images=np.zeros((3, 24, 32, 3), np.float32), c2w=c2w.astype(np.float32),
+                           focal=31.0, h=24, w=32, near=0.5, far=3.5, intrinsics=intrinsics,
+                           ray_kind='near_origin', **common)
   focus = np.array([0.0, 0.0, -5.0])
   eyes = [[-0.3, -0.2, 0.0], [0.05, 0.1, 0.01], [0.25, 0.1, -0.02]]
   c2w = np.stack([camera.look_at(e, focus, up=(0.0, 1.0, 0.0)) for e in eyes])
-  return datasets.Views(images=np.zeros((3, 12, 16, 3), np.float32), c2w=c2w.astype(np.float32),
-                        focal=14.0, h=12, w=16, near=0.0, far=1.0, ray_kind='ndc',
-                        bounds=np.tile(np.float32([[1.3, 7.0]]), (3, 1)), **common)
+  return views_lib.Views(images=np.zeros((3, 12, 16, 3), np.float32), c2w=c2w.astype(np.float32),
+                         focal=14.0, h=12, w=16, near=0.0, far=1.0, ray_kind='ndc',
+                         bounds=np.tile(np.float32([[1.3, 7.0]]), (3, 1)), **common)
 
 
 KINDS = ('blender', 'dtu', 'llff')
@@ -45,7 +44,7 @@ KINDS = ('blender', 'dtu', 'llff')
 def _patches(kind, num_patches=6, pool_size=5):
   views = _views(kind)
   pool = random_poses.pose_pool(kind, views, pool_size, seed=3)
-  cam = datasets.camera_model(views)
+  cam = views_lib.camera_model(views)
   fn = jax.jit(lambda key, pool: random_poses.sample_patches(key, cam, pool, num_patches, P))
   rays, index, rows0, cols0 = jax.device_get(fn(jax.random.key(1), pool))
   return views, pool, rays, index, rows0, cols0
@@ -61,12 +60,12 @@ def _axis_miss(c2w, point):
 @pytest.mark.parametrize('kind', KINDS)
 def test_patch_rays_equal_the_image_rays_of_their_pixels(kind):
   """Every patch is the P x P pixel block (rows0 + a, cols0 + b) of the image that
-  datasets.image_rays makes for its pose: origins, directions, viewdirs, radii, near, far."""
+  views_lib.image_rays makes for its pose: origins, directions, viewdirs, radii, near, far."""
   views, pool, rays, index, rows0, cols0 = _patches(kind)
   assert rays.origins.shape == (6, P, P, 3) and rays.radii.shape == (6, P, P, 1)
   assert np.all((rows0 >= 0) & (rows0 <= views.h - P) & (cols0 >= 0) & (cols0 <= views.w - P))
   for n in range(len(index)):
-    full = datasets.image_rays(render_utils.views_with_cameras(views, pool[index[n]][None]), 0)
+    full = views_lib.image_rays(views_lib.views_with_cameras(views, pool[index[n]][None]), 0)
     block = (slice(rows0[n], rows0[n] + P), slice(cols0[n], cols0[n] + P))
     for field in ('origins', 'directions', 'viewdirs', 'radii', 'near', 'far', 'lossmult'):
       np.testing.assert_allclose(getattr(rays, field)[n], getattr(full, field)[block], rtol=2e-5,
@@ -75,7 +74,7 @@ def test_patch_rays_equal_the_image_rays_of_their_pixels(kind):
 
 def _pixel_coordinates(views, c2w, world_directions):
   """Continuous pixel coordinates [..., 2] (x, y) of world directions seen by camera c2w."""
-  model = datasets.camera_model(views)
+  model = views_lib.camera_model(views)
   k = camera.intrinsics(model.focal, model.h, model.w) if model.intrinsics is None else (
       model.intrinsics)
   local = world_directions.astype(np.float64) @ c2w[:3, :3].astype(np.float64)
@@ -166,5 +165,5 @@ def test_pools_are_seeded_and_checked():
   with pytest.raises(ValueError, match="loader 'nope'"):
     random_poses.pose_pool('nope', views, 10)
   with pytest.raises(ValueError, match='patch_size 40'):
-    random_poses.sample_patches(jax.random.key(0), datasets.camera_model(views),
+    random_poses.sample_patches(jax.random.key(0), views_lib.camera_model(views),
                                 a, 2, 40)

@@ -7,11 +7,11 @@ import numpy as np
 import pytest
 
 from internal import configs
-from internal import datasets
 from internal import losses
 from internal import models
 from internal import random_poses
 from internal import train_utils
+from internal import views as views_lib
 from internal.rays import Rays
 from internal.synthetic import scenes
 from internal.synthetic import writers
@@ -167,7 +167,7 @@ def regnerf_step():
   model = models.MipNerfModel(num_levels=1, num_samples=2, use_viewdirs=False, max_deg_point=2,
                               mlp=models.MLP(net_depth=1, net_width=8))
   views = random_poses_test._views('dtu')
-  cam = datasets.camera_model(views)
+  cam = views_lib.camera_model(views)
   pool = jnp.asarray(random_poses.pose_pool('dtu', views, 8, seed=0))
   batch = train_utils_test._batch(n=64)
   state = train_utils_test._create_state(model, config, batch)
@@ -210,7 +210,7 @@ def test_patches_need_a_camera_and_a_pool(regnerf_step):
   model = models.MipNerfModel(num_samples=4)
   with pytest.raises(ValueError, match='patch_camera'):
     train_utils.make_train_step(model, config)
-  cam = datasets.camera_model(random_poses_test._views('dtu'))
+  cam = views_lib.camera_model(random_poses_test._views('dtu'))
   with pytest.raises(ValueError, match='pose_pool'):
     train_utils.make_train_step(model, config, cam)(state, batch)
 

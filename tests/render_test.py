@@ -12,10 +12,9 @@ import pytest
 import render
 from internal import camera
 from internal import camera_paths
-from internal import datasets
 from internal import render_config
-from internal import render_utils
 from internal import video
+from internal import views as views_lib
 from internal.synthetic import scenes
 from internal.synthetic import writers
 
@@ -146,9 +145,9 @@ def path_rays(views, loader):
   """The path of `views` as rendered: (poses [N, 4, 4], rays of frame 0)."""
   poses = camera_paths.build_path(loader, views.c2w, *render.scene_bounds(views),
                                   render_config.RenderConfig(num_frames=5))
-  frames = render_utils.views_with_cameras(views, poses)
+  frames = views_lib.views_with_cameras(views, poses)
   assert frames.num_images == 5
-  rays = datasets.image_rays(frames, 0)
+  rays = views_lib.image_rays(frames, 0)
   assert rays.origins.shape == (views.h, views.w, 3)
   assert all(np.all(np.isfinite(x)) for x in jax.tree_util.tree_leaves(rays))
   return poses, rays
@@ -176,6 +175,6 @@ def test_dtu_spiral_with_per_view_intrinsics(tmp_path):
   poses, _ = path_rays(views, 'dtu')
   focus = camera_paths.closest_point_to_axes(views.c2w)
   np.testing.assert_allclose(axis_miss(poses, focus), 0.0, atol=1e-5)
-  small = render_utils.downscale_views(views, 2)
+  small = views_lib.downscale_views(views, 2)
   np.testing.assert_allclose(small.intrinsics[:, :2], views.intrinsics[:, :2] / 2)
   assert small.images.shape[1:3] == (views.h // 2, views.w // 2) == (small.h, small.w)

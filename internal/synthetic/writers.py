@@ -4,7 +4,7 @@ Each writer has the signature `writer(scene, out_dir, res, seed=0, **options) ->
 and is registered in `WRITERS` under its format name ('blender', 'dtu', 'llff'); `res` is the image
 width (and height for Blender; DTU and LLFF default to a 3:4 height like the real sets).
 
-Blender layout (what `internal.datasets.load_blender` reads):
+Blender layout (what `internal.blender.load_blender` reads):
   transforms_{train,val,test}.json   camera_angle_x and frames [{file_path, transform_matrix}],
                                      4x4 camera-to-world matrices in OpenGL camera axes
   {split}/r_{i}.png                  8-bit RGBA (alpha 0 on the background); RGB for scenes without
@@ -42,8 +42,8 @@ import imageio.v3 as iio
 import numpy as np
 
 from internal import camera
-from internal import datasets
 from internal import dtu
+from internal import image_io
 from internal.synthetic import raycast
 from internal.synthetic import scenes
 
@@ -227,7 +227,7 @@ def llff_matrix(c2w, h, w, focal):
 def _write_llff_folder(folder, rgb, depths, factor):
   """Writes images [N, H, W, 3] and z-depths [N, H, W] downsampled by `factor` into `folder`."""
   os.makedirs(folder, exist_ok=True)
-  rgb, depths = datasets.downsample(rgb, factor), datasets.downsample_depth(depths, factor)
+  rgb, depths = image_io.downsample(rgb, factor), image_io.downsample_depth(depths, factor)
   for k in range(len(rgb)):
     iio.imwrite(os.path.join(folder, f'image{k:03d}.png'), _to_uint8(rgb[k]))
     np.save(os.path.join(folder, f'image{k:03d}_depth.npy'), depths[k].astype(np.float32))

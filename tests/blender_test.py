@@ -1,16 +1,18 @@
-"""Tests of internal/datasets.py on tiny generated Blender-layout scenes."""
+"""Tests of internal/blender.py (the Blender loader) on tiny generated scenes."""
 import dataclasses
 import json
 import os
 import shutil
 
 import imageio.v3 as iio
-import jax
 import numpy as np
 import pytest
 
+from internal import blender
 from internal import camera
-from internal import datasets
+from internal import errors
+from internal import image_io
+from internal import views as views_lib
 from internal.synthetic import raycast
 from internal.synthetic import scenes
 from internal.synthetic import writers
@@ -42,13 +44,13 @@ def broken_dir(small_dir, tmp_path):
 
 
 def test_splits_file_holds_the_protocol():
-  splits = datasets.load_splits()
+  splits = views_lib.load_splits()
   assert splits['blender']['train_ids'] == FEW_SHOT_IDS
   assert splits['blender']['num_test_views'] == 25
 
 
 def test_views_fields(blender_dir):
-  views = datasets.load_blender(blender_dir, 'val')
+  views = blender.load_blender(blender_dir, 'val')
   assert views.images.shape == (2, 32, 32, 3) and views.images.dtype == np.float32
   assert views.alphas.shape == (2, 32, 32)
   assert views.depths.shape == (2, 32, 32)
@@ -59,7 +61,7 @@ def test_views_fields(blender_dir):
 
 
 def test_views_defaults_leave_blender_as_it_was(blender_dir):
-  views = datasets.load_blender(blender_dir, 'val')
+  views = blender.load_blender(blender_dir, 'val')
   assert views.ray_kind == 'pinhole'
   assert views.masks is None and views.intrinsics is None and views.transform is None
   assert views.bounds is None
@@ -69,7 +71,7 @@ def test_views_defaults_leave_blender_as_it_was(blender_dir):
 
 @pytest.mark.parametrize('num_views', [3, 9])
 def test_few_shot_train_split_picks_the_listed_frames(blender_dir, num_views):
-  views = datasets.load_blender(blender_dir, 'train', num_train_views=num_views)
+  views = blender.load_blender(blender_dir, 'train', num_train_views=num_views)
   ids = FEW_SHOT_IDS[:num_views]
   assert views.names == tuple(f'./train/r_{i}' for i in ids)
   with open(os.path.join(blender_dir, 'transforms_train.json')) as f:
@@ -81,27 +83,27 @@ def test_few_shot_train_split_picks_the_listed_frames(blender_dir, num_views):
 
 
 def test_train_split_overrides(blender_dir):
-  assert datasets.load_blender(blender_dir, 'train').num_images == 94
-  views = datasets.load_blender(blender_dir, 'train', train_ids=[5, 1, 7], num_train_views=2)
+  assert blender.load_blender(blender_dir, 'train').num_images == 94
+  views = blender.load_blender(blender_dir, 'train', train_ids=[5, 1, 7], num_train_views=2)
   assert views.names == ('./train/r_5', './train/r_1')
-  views = datasets.load_blender(blender_dir, 'train', train_ids=[4, 0])
+  views = blender.load_blender(blender_dir, 'train', train_ids=[4, 0])
   assert views.names == ('./train/r_4', './train/r_0')
 
 
 def test_test_split_is_sampled_evenly(blender_dir, small_dir):
-  views = datasets.load_blender(blender_dir, 'test')
+  views = blender.load_blender(blender_dir, 'test')
   expected = np.round(np.linspace(0, 29, 25)).astype(int)
   assert views.names == tuple(f'./test/r_{i}' for i in expected)
-  assert datasets.load_blender(blender_dir, 'test', num_test_views=5).names == tuple(
+  assert blender.load_blender(blender_dir, 'test', num_test_views=5).names == tuple(
       f'./test/r_{i}' for i in (0, 7, 14, 22, 29))
-  assert datasets.load_blender(blender_dir, 'test', num_test_views=100).num_images == 30
-  assert datasets.load_blender(small_dir, 'test').names == ('./test/r_0', './test/r_1',
-                                                            './test/r_2')
+  assert blender.load_blender(blender_dir, 'test', num_test_views=100).num_images == 30
+  assert blender.load_blender(small_dir, 'test').names == ('./test/r_0', './test/r_1',
+                                                           './test/r_2')
 
 
 def test_background_compositing(blender_dir):
-  white = datasets.load_blender(blender_dir, 'val')
-  black = datasets.load_blender(blender_dir, 'val', white_background=False)
+  white = blender.load_blender(blender_dir, 'val')
+  black = blender.load_blender(blender_dir, 'val', white_background=False)
   background = white.alphas == 0
   assert background.any() and (~background).any()
   np.testing.assert_array_equal(white.images[background], 1.0)
@@ -119,14 +121,14 @@ def _pixel_sample(views, num, seed):
 
 def _rays_at(views, n, i, j):
   """float64 origins and directions [M, 3] of the loader's rays at pixels (n, i, j)."""
-  rays = [datasets.image_rays(views, k) for k in range(views.num_images)]
+  rays = [views_lib.image_rays(views, k) for k in range(views.num_images)]
   origins = np.stack([np.asarray(r.origins, np.float64) for r in rays])[n, i, j]
   directions = np.stack([np.asarray(r.directions, np.float64) for r in rays])[n, i, j]
   return origins, directions
 
 
 def test_stored_depth_puts_loader_rays_on_the_analytic_surface(blender_dir):
-  views = datasets.load_blender(blender_dir, 'train', num_train_views=9)
+  views = blender.load_blender(blender_dir, 'train', num_train_views=9)
   n, i, j = _pixel_sample(views, 400, seed=0)
   origins, directions = _rays_at(views, n, i, j)
   depth = views.depths[n, i, j].astype(np.float64)
@@ -140,11 +142,11 @@ def test_stored_depth_puts_loader_rays_on_the_analytic_surface(blender_dir):
 
 
 def test_factor_two_keeps_intrinsics_consistent(blender_dir):
-  full = datasets.load_blender(blender_dir, 'train', num_train_views=3)
-  half = datasets.load_blender(blender_dir, 'train', num_train_views=3, factor=2)
+  full = blender.load_blender(blender_dir, 'train', num_train_views=3)
+  half = blender.load_blender(blender_dir, 'train', num_train_views=3, factor=2)
   assert (half.h, half.w) == (16, 16)
   assert half.focal == pytest.approx(full.focal / 2)
-  np.testing.assert_allclose(half.images, datasets.downsample(full.images, 2), atol=1e-6)
+  np.testing.assert_allclose(half.images, image_io.downsample(full.images, 2), atol=1e-6)
   np.testing.assert_allclose(
       half.images[0, 3, 5], full.images[0, 6:8, 10:12].reshape(-1, 3).mean(0), atol=1e-6)
   # A world point projects to the same relative image position at both resolutions.
@@ -157,7 +159,7 @@ def test_factor_two_keeps_intrinsics_consistent(blender_dir):
 
 def _analytic_hits(views, k):
   """Analytic t [H, W] and surface index [H, W] (-1 on a miss) of the loader's rays of view k."""
-  rays = datasets.image_rays(views, k)
+  rays = views_lib.image_rays(views, k)
   origins = np.asarray(rays.origins, np.float64).reshape(-1, 3)
   directions = np.asarray(rays.directions, np.float64).reshape(-1, 3)
   t, index = raycast.intersect(SCENE, origins, directions)
@@ -170,8 +172,8 @@ def _blocks(x):
 
 
 def test_downsampled_depth_agrees_with_the_downsampled_rays(blender_dir):
-  full = datasets.load_blender(blender_dir, 'train', num_train_views=9)
-  half = datasets.load_blender(blender_dir, 'train', num_train_views=9, factor=2)
+  full = blender.load_blender(blender_dir, 'train', num_train_views=9)
+  half = blender.load_blender(blender_dir, 'train', num_train_views=9, factor=2)
   deviations = []
   for k in range(9):
     blocks = _blocks(full.depths[k])
@@ -193,8 +195,8 @@ def test_downsampled_depth_agrees_with_the_downsampled_rays(blender_dir):
 
 @pytest.mark.parametrize('factor', [1, 2])
 def test_radii_match_the_closed_form(blender_dir, factor):
-  views = datasets.load_blender(blender_dir, 'val', factor=factor)
-  rays = datasets.image_rays(views, 1)
+  views = blender.load_blender(blender_dir, 'val', factor=factor)
+  rays = views_lib.image_rays(views, 1)
   assert rays.origins.shape == (views.h, views.w, 3)
   np.testing.assert_allclose(rays.radii, 2 / np.sqrt(12) / views.focal, rtol=1e-5)
   np.testing.assert_array_equal(rays.near, 2.0)
@@ -290,8 +292,8 @@ BREAKS = [_break_missing_folder, _break_missing_json, _break_invalid_json, _brea
 @pytest.mark.parametrize('damage', BREAKS, ids=[b.__name__[7:] for b in BREAKS])
 def test_bad_inputs_raise_dataset_error_naming_the_file(broken_dir, damage):
   data_dir, kwargs, file_name = damage(broken_dir)
-  with pytest.raises(datasets.DatasetError) as info:
-    datasets.load_blender(data_dir, 'train', **kwargs)
+  with pytest.raises(errors.DatasetError) as info:
+    blender.load_blender(data_dir, 'train', **kwargs)
   message = str(info.value)
   assert file_name in message
   assert '\n' not in message
@@ -302,98 +304,5 @@ def test_loader_reads_rgb_images_without_alpha(broken_dir):
   for k in range(4):
     path = os.path.join(broken_dir, 'train', f'r_{k}.png')
     iio.imwrite(path, iio.imread(path)[..., :3])
-  views = datasets.load_blender(broken_dir, 'train')
+  views = blender.load_blender(broken_dir, 'train')
   assert views.alphas is None and views.images.shape == (4, 16, 16, 3)
-
-
-# Batching.
-
-
-@pytest.fixture(scope='module')
-def ray_dataset(blender_dir):
-  return datasets.RayDataset.from_views(datasets.load_blender(blender_dir, 'train',
-                                                              num_train_views=9))
-
-
-def test_ray_dataset_is_flat_and_row_major(blender_dir, ray_dataset):
-  views = datasets.load_blender(blender_dir, 'train', num_train_views=9)
-  assert ray_dataset.rays.origins.shape == (9 * 32 * 32, 3)
-  assert ray_dataset.rgb.shape == (9 * 32 * 32, 3)
-  k, i, j = 4, 7, 19
-  row = k * 32 * 32 + i * 32 + j
-  rays = datasets.image_rays(views, k)
-  np.testing.assert_array_equal(ray_dataset.rays.directions[row], rays.directions[i, j])
-  np.testing.assert_array_equal(ray_dataset.rgb[row], views.images[k, i, j])
-
-
-@pytest.mark.parametrize('mode', datasets.BATCHING_MODES)
-def test_batches_have_exactly_batch_size_rays(ray_dataset, mode):
-  sampler = datasets.BatchSampler(ray_dataset, 333, mode=mode, seed=0)
-  for _ in range(3):
-    batch = next(sampler)
-    leaves = jax.tree.leaves(batch)
-    assert len(leaves) == 8
-    assert all(leaf.shape[0] == 333 and isinstance(leaf, np.ndarray) for leaf in leaves)
-
-
-def test_single_image_batches_come_from_one_image(ray_dataset):
-  single = datasets.BatchSampler(ray_dataset, 256, mode='single_image', seed=1)
-  images = set()
-  for _ in range(20):
-    indices = single.sample_indices()
-    owners = np.unique(indices // ray_dataset.pixels_per_image)
-    assert len(owners) == 1
-    images.add(int(owners[0]))
-    batch = ray_dataset.gather(indices)
-    assert len(np.unique(batch.rays.origins, axis=0)) == 1  # one camera position
-  assert len(images) > 3
-  every = datasets.BatchSampler(ray_dataset, 256, mode='all_images', seed=1)
-  assert len(np.unique(every.sample_indices() // ray_dataset.pixels_per_image)) > 3
-
-
-def test_sampler_is_seeded(ray_dataset):
-  a = [datasets.BatchSampler(ray_dataset, 64, seed=5).sample_indices() for _ in range(2)]
-  np.testing.assert_array_equal(a[0], a[1])
-  other = datasets.BatchSampler(ray_dataset, 64, seed=6).sample_indices()
-  assert not np.array_equal(a[0], other)
-  with pytest.raises(ValueError, match='mode'):
-    datasets.BatchSampler(ray_dataset, 64, mode='patches')
-
-
-def test_prefetch_yields_the_plain_sequence(ray_dataset):
-  plain = datasets.BatchSampler(ray_dataset, 128, seed=3)
-  expected = [next(plain) for _ in range(12)]
-  source = datasets.BatchSampler(ray_dataset, 128, seed=3)
-  with datasets.prefetch(source, depth=2) as batches:
-    got = [next(batches) for _ in range(12)]
-  for a, b in zip(expected, got):
-    for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b)):
-      np.testing.assert_array_equal(x, y)
-
-
-def test_prefetch_applies_put_fn_and_ends(ray_dataset):
-  sampler = datasets.BatchSampler(ray_dataset, 16, seed=0)
-  items = [next(sampler) for _ in range(3)]
-  got = list(datasets.prefetch(items, depth=3, put_fn=jax.device_put))
-  assert len(got) == 3
-  assert all(isinstance(leaf, jax.Array) for leaf in jax.tree.leaves(got[0]))
-  np.testing.assert_array_equal(np.asarray(got[2].rgb), items[2].rgb)
-
-
-def test_prefetch_reraises_source_errors():
-  def broken():
-    yield 1
-    raise RuntimeError('source failed')
-  batches = datasets.prefetch(broken())
-  assert next(batches) == 1
-  with pytest.raises(RuntimeError, match='source failed'):
-    next(batches)
-  with pytest.raises(StopIteration):
-    next(batches)
-
-
-def test_prefetch_close_stops_an_endless_source(ray_dataset):
-  batches = datasets.prefetch(datasets.BatchSampler(ray_dataset, 8), depth=2)
-  next(batches)
-  batches.close()
-  assert not batches._thread.is_alive()  # pylint: disable=protected-access
