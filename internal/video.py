@@ -23,6 +23,7 @@ import imageio.v3 as iio
 import imageio_ffmpeg
 import numpy as np
 
+from internal import errors
 from internal.errors import FreenerfError
 
 # Anchor colours of the depth colour map, dark (far) to bright (near), luminance increasing.
@@ -109,11 +110,6 @@ def pad_to_even(frame):
   return np.pad(frame, ((0, h % 2), (0, w % 2), (0, 0)), mode='edge')
 
 
-def _one_line(text):
-  lines = [line.strip() for line in str(text).splitlines() if line.strip()]
-  return lines[0] if lines else 'unknown error'
-
-
 @contextlib.contextmanager
 def _stderr_to(file):
   """Redirects file descriptor 2 (where ffmpeg writes) into `file` while inside."""
@@ -152,7 +148,7 @@ def write_mp4(path, frame_files, fps=30, quality=8):
     except Exception as e:  # ffmpeg and imageio fail with many exception types.
       log.seek(0)
       ffmpeg_said = [line.strip() for line in log.read().splitlines() if line.strip()]
-      reason = ffmpeg_said[-1] if ffmpeg_said else _one_line(e)
+      reason = ffmpeg_said[-1] if ffmpeg_said else errors.one_line(e)
       if os.path.exists(path):
         os.remove(path)  # No broken video next to the frames.
       raise VideoEncodingError(f'{path}: {reason}') from None
