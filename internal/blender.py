@@ -48,17 +48,16 @@ def _select_ids(split, num_frames, source, num_train_views, train_ids, num_test_
   return views_lib.evenly_spaced(num_frames, num_test_views)
 
 
+def _load_json(path):
+  with open(path) as f:
+    return json.load(f)
+
+
 def _read_json(path):
   """The parsed transforms file at `path`, checked for camera_angle_x and frames."""
-  if not os.path.isfile(path):
-    raise DatasetError(f'{path}: file missing; a Blender scene folder needs '
-                       'transforms_{train,val,test}.json (python -m internal.synthetic writes one)')
-  try:
-    with open(path) as f:
-      meta = json.load(f)
-  except (OSError, ValueError) as e:
-    raise DatasetError(f'{path}: not valid JSON ({errors.one_line(e)}); regenerate the '
-                       'file') from e
+  meta = image_io.read_file(
+      path, _load_json, 'file missing; a Blender scene folder needs transforms_{train,val,test}'
+      '.json (python -m internal.synthetic writes one)', 'not valid JSON', 'regenerate the file')
   if not isinstance(meta, dict) or 'camera_angle_x' not in meta or not meta.get('frames'):
     raise DatasetError(f'{path}: needs "camera_angle_x" and a non-empty "frames" list; '
                        'regenerate the file')
@@ -116,15 +115,7 @@ def _read_frames(data_dir, frames, source):
                          'all frames of a split must have one size and channel count')
     images.append(image)
     paths.append(path)
-  has_depth = [os.path.isfile(image_io.depth_path(p)) for p in paths]
-  depths = None
-  if any(has_depth):
-    if not all(has_depth):
-      missing = image_io.depth_path(paths[has_depth.index(False)])
-      raise DatasetError(f'{missing}: depth missing while other frames have one; regenerate '
-                         'the scene or delete all depth files')
-    depths = np.stack([image_io.read_depth(image_io.depth_path(p), images[0].shape[:2])
-                       for p in paths])
+  depths = image_io.read_depths([image_io.depth_path(p) for p in paths], images[0].shape[:2])
   return np.stack(images), np.stack(poses), depths, paths[0]
 
 

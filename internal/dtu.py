@@ -96,17 +96,17 @@ def mask_path(mask_dir, scan, view_id):
   return os.path.join(folder, f'{view_id:03d}.png')
 
 
+def _read_numbers(path):
+  with open(path) as f:
+    return [float(x) for x in f.read().split()]
+
+
 def read_projection(path):
   """The projection matrix [3, 4] float64 of a calibration file (12 numbers, any whitespace)."""
-  if not os.path.isfile(path):
-    raise DatasetError(f'{path}: calibration file missing; put DTU\'s Calibration/cal18 '
-                       'folder beside the scans folder (data_dir/../Calibration/cal18)')
-  try:
-    with open(path) as f:
-      numbers = [float(x) for x in f.read().split()]
-  except (OSError, UnicodeDecodeError, ValueError) as e:
-    raise DatasetError(f'{path}: not a projection matrix ({errors.one_line(e)}); '
-                       'restore the file: 3 rows of 4 numbers') from e
+  numbers = image_io.read_file(
+      path, _read_numbers, 'calibration file missing; put DTU\'s Calibration/cal18 folder beside '
+      'the scans folder (data_dir/../Calibration/cal18)', 'not a projection matrix',
+      'restore the file: 3 rows of 4 numbers')
   if len(numbers) != 12:
     raise DatasetError(f'{path}: holds {len(numbers)} numbers but a projection matrix '
                        'needs 12 (3 rows of 4); restore the file')
@@ -238,15 +238,8 @@ def _read_images(scan_dir, ids, light, factor, mode):
 
 def _read_depths(scan_dir, ids, shape, factor, mode):
   """Downsampled z-depths [n, H/f, W/f] float64 (files' units), or None when there are none."""
-  paths = [os.path.join(scan_dir, depth_file(view_id)) for view_id in ids]
-  present = [os.path.isfile(p) for p in paths]
-  if not any(present):
-    return None
-  if not all(present):
-    raise DatasetError(f'{paths[present.index(False)]}: depth missing while other views '
-                       'have one; regenerate the scan or delete all depth files')
-  return np.stack([resize_depth(image_io.read_depth(p, shape)[None], factor, mode)[0]
-                   for p in paths])
+  depths = image_io.read_depths([os.path.join(scan_dir, depth_file(i)) for i in ids], shape)
+  return None if depths is None else resize_depth(depths, factor, mode)
 
 
 def _read_masks(mask_dir, scan, ids, shape, factor, mode, threshold):

@@ -1,4 +1,5 @@
-"""Image and depth files shared by the Blender, DTU and LLFF loaders, and their downsampling.
+"""Files shared by the Blender, DTU and LLFF loaders (images, depth maps, the files a scene
+needs) and image downsampling.
 
 Depth maps (`{frame}_depth.npy` beside an image, e.g. from `internal.synthetic`) are z-depth along
 the optical axis with 0 where there is no depth (background). Downsampling averages the valid
@@ -12,6 +13,17 @@ import numpy as np
 
 from internal import errors
 from internal.errors import DatasetError
+
+
+def read_file(path, parse, missing, unreadable, fix, exceptions=(OSError, ValueError)):
+  """parse(path) of a file a scene needs; DatasetError '{path}: {missing}' when it does not
+  exist, '{path}: {unreadable} (reason); {fix}' when `parse` raises one of `exceptions`."""
+  if not os.path.isfile(path):
+    raise DatasetError(f'{path}: {missing}')
+  try:
+    return parse(path)
+  except exceptions as e:
+    raise DatasetError(f'{path}: {unreadable} ({errors.one_line(e)}); {fix}') from e
 
 
 def read_image(path):
@@ -48,6 +60,20 @@ def read_depth(path, shape):
     raise DatasetError(f'{path}: depth holds NaN or inf (use 0 where there is none); '
                        'regenerate it')
   return depth
+
+
+def read_depths(paths, shape):
+  """Depths [N, H, W] float32 of the files `paths` (`read_depth`), or None when none exists.
+
+  A scene has a depth file for every view or for none: some but not all raise DatasetError.
+  """
+  present = [os.path.isfile(p) for p in paths]
+  if not any(present):
+    return None
+  if not all(present):
+    raise DatasetError(f'{paths[present.index(False)]}: depth missing while other views have '
+                       'one; regenerate the scene or delete all depth files')
+  return np.stack([read_depth(p, shape) for p in paths])
 
 
 def check_factor(factor, shape, path):

@@ -31,7 +31,6 @@ import os
 import numpy as np
 
 from internal import camera
-from internal import errors
 from internal import image_io
 from internal import views as views_lib
 from internal.errors import DatasetError
@@ -43,14 +42,11 @@ SPLITS = ('train', 'test')
 
 def read_poses_bounds(path):
   """OpenGL camera-to-world [N, 4, 4], hwf [N, 3] and bounds [N, 2] of poses_bounds.npy."""
-  if not os.path.isfile(path):
-    raise DatasetError(f'{path}: file missing; an LLFF scene folder needs '
-                       'poses_bounds.npy (LLFF\'s imgs2poses.py makes it from COLMAP; '
-                       'python -m internal.synthetic --format llff writes one)')
-  try:
-    table = np.load(path).astype(np.float64)
-  except Exception as e:  # np.load raises many types for corrupt files.
-    raise DatasetError(f'{path}: cannot read ({errors.one_line(e)}); regenerate it') from e
+  table = image_io.read_file(
+      path, lambda p: np.load(p).astype(np.float64), 'file missing; an LLFF scene folder needs '
+      'poses_bounds.npy (LLFF\'s imgs2poses.py makes it from COLMAP; python -m internal.synthetic '
+      '--format llff writes one)', 'cannot read', 'regenerate it',
+      exceptions=(Exception,))  # np.load raises many types for corrupt files.
   if table.ndim != 2 or table.shape[1] != 17 or len(table) == 0:
     raise DatasetError(f'{path}: array of shape {table.shape}; poses_bounds.npy must be '
                        '[N, 17] (a 3x5 pose and 2 bounds per image); regenerate it')
@@ -148,14 +144,9 @@ def _read_images(folder, files, hwf, factor):
 
 def _read_depths(folder, files, shape):
   """z-depths [n, h, w] float64 (files' units) beside the images, or None when there are none."""
-  paths = [image_io.depth_path(os.path.join(folder, name)) for name in files]
-  present = [os.path.isfile(p) for p in paths]
-  if not any(present):
-    return None
-  if not all(present):
-    raise DatasetError(f'{paths[present.index(False)]}: depth missing while other images '
-                       'have one; regenerate the scene or delete all depth files')
-  return np.stack([image_io.read_depth(p, shape) for p in paths]).astype(np.float64)
+  depths = image_io.read_depths([image_io.depth_path(os.path.join(folder, f)) for f in files],
+                                shape)
+  return None if depths is None else depths.astype(np.float64)
 
 
 def _ndc_depths(z_depths, c2w, h, w, focal, scale):
