@@ -203,7 +203,8 @@ def test_radii_match_the_closed_form(blender_dir, factor):
   np.testing.assert_array_equal(rays.far, 6.0)
 
 
-# Bad inputs: every case raises DatasetError with a one-line message naming the file.
+# Bad inputs: every case raises DatasetError (that type itself, not merely a ValueError) with a
+# one-line message naming the file and the problem.
 
 
 def _write_json(path, meta):
@@ -219,68 +220,72 @@ def _edit_frame(scene_dir, k, matrix):
   _write_json(path, meta)
 
 
+# Each break damages a copy of the small scene and returns (data_dir, load_blender kwargs, the file
+# the message names, what it says about the file).
+
+
 def _break_missing_folder(d):
-  return os.path.join(d, 'nowhere'), {}, 'nowhere'
+  return os.path.join(d, 'nowhere'), {}, 'nowhere', 'no such folder'
 
 
 def _break_missing_json(d):
   os.remove(os.path.join(d, 'transforms_train.json'))
-  return d, {}, 'transforms_train.json'
+  return d, {}, 'transforms_train.json', 'file missing'
 
 
 def _break_invalid_json(d):
   with open(os.path.join(d, 'transforms_train.json'), 'w') as f:
     f.write('{"frames": [')
-  return d, {}, 'transforms_train.json'
+  return d, {}, 'transforms_train.json', 'not valid JSON'
 
 
 def _break_missing_image(d):
   os.remove(os.path.join(d, 'train', 'r_1.png'))
-  return d, {}, 'r_1.png'
+  return d, {}, 'r_1.png', 'image missing'
 
 
 def _break_corrupt_image(d):
   with open(os.path.join(d, 'train', 'r_1.png'), 'wb') as f:
     f.write(b'\x89PNG not really')
-  return d, {}, 'r_1.png'
+  return d, {}, 'r_1.png', 'cannot read image'
 
 
 def _break_image_size(d):
   iio.imwrite(os.path.join(d, 'train', 'r_2.png'), np.zeros((8, 8, 4), np.uint8))
-  return d, {}, 'r_2.png'
+  return d, {}, 'r_2.png', 'all frames of a split must have one size'
 
 
 def _break_nan_pose(d):
   _edit_frame(d, 1, [[float('nan')] * 4] * 4)
-  return d, {}, 'transforms_train.json'
+  return d, {}, 'transforms_train.json', 'frame 1 transform_matrix is not finite'
 
 
 def _break_singular_pose(d):
   _edit_frame(d, 2, [[0.0, 0.0, 0.0, 1.0]] * 3 + [[0.0, 0.0, 0.0, 1.0]])
-  return d, {}, 'transforms_train.json'
+  return d, {}, 'transforms_train.json', 'frame 2 transform_matrix has a singular rotation'
 
 
 def _break_too_many_views(d):
-  return d, {'num_train_views': 10}, 'splits.json'
+  return d, {'num_train_views': 10}, 'splits.json', 'asked for 10 train views but 9'
 
 
-def _break_ids_out_of_range(d):
-  return d, {'num_train_views': 1}, 'transforms_train.json'  # id 26 of 4 frames
+def _break_ids_out_of_range(d):  # few-shot id 26 of 4 frames
+  return d, {'num_train_views': 1}, 'transforms_train.json', 'train ids [26] are out of range'
 
 
 def _break_factor(d):
-  return d, {'factor': 3}, 'r_0.png'
+  return d, {'factor': 3}, 'r_0.png', 'not divisible by factor 3'
 
 
 def _break_missing_depth(d):
   os.remove(os.path.join(d, 'train', 'r_3_depth.npy'))
-  return d, {}, 'r_3_depth.npy'
+  return d, {}, 'r_3_depth.npy', 'depth missing while other views have one'
 
 
 def _break_corrupt_depth(d):
   with open(os.path.join(d, 'train', 'r_0_depth.npy'), 'wb') as f:
     f.write(b'garbage')
-  return d, {}, 'r_0_depth.npy'
+  return d, {}, 'r_0_depth.npy', 'cannot read depth'
 
 
 BREAKS = [_break_missing_folder, _break_missing_json, _break_invalid_json, _break_missing_image,
@@ -290,14 +295,14 @@ BREAKS = [_break_missing_folder, _break_missing_json, _break_invalid_json, _brea
 
 
 @pytest.mark.parametrize('damage', BREAKS, ids=[b.__name__[7:] for b in BREAKS])
-def test_bad_inputs_raise_dataset_error_naming_the_file(broken_dir, damage):
-  data_dir, kwargs, file_name = damage(broken_dir)
+def test_bad_inputs_raise_dataset_error_naming_the_file_and_the_problem(broken_dir, damage):
+  data_dir, kwargs, file_name, problem = damage(broken_dir)
   with pytest.raises(errors.DatasetError) as info:
     blender.load_blender(data_dir, 'train', **kwargs)
+  assert type(info.value) is errors.DatasetError  # pylint: disable=unidiomatic-typecheck
   message = str(info.value)
-  assert file_name in message
   assert '\n' not in message
-  assert isinstance(info.value, ValueError)
+  assert file_name in message and problem in message, message
 
 
 def test_loader_reads_rgb_images_without_alpha(broken_dir):
