@@ -20,8 +20,8 @@ import jax
 import tqdm
 
 from internal import banner
+from internal import batching
 from internal import checkpoints
-from internal import datasets
 from internal import errors
 from internal import evaluation
 from internal import experiment
@@ -33,6 +33,7 @@ from internal import skip_guard
 from internal import stop_signals
 from internal import train_clock
 from internal import train_utils
+from internal import views as views_lib
 
 
 def check_devices(config, mesh):
@@ -70,7 +71,7 @@ def closing(stack, close):
 
 def log_test_render(logger, render_fn, state, test_views, config, step):
   """Renders test view 0 into TensorBoard."""
-  rays = datasets.image_rays(test_views, 0)
+  rays = views_lib.image_rays(test_views, 0)
   out = render_utils.render_image(render_fn, state.params, step, rays, config.render_chunk_size)
   logger.image(step, 'test/rgb', out['rgb'])
   logger.image(step, 'test/rgb_target', test_views.images[0])
@@ -206,7 +207,7 @@ def batch_sampler(inputs, start):
   every host draws its own rays of the global batch.
   """
   config = inputs.config
-  return datasets.BatchSampler(datasets.RayDataset.from_views(inputs.train_views),
+  return batching.BatchSampler(batching.RayDataset.from_views(inputs.train_views),
                                inputs.local_batch, config.batching,
                                seed=[config.seed, start, jax.process_index()],
                                precrop_steps=config.precrop_steps,
@@ -239,7 +240,7 @@ def run_steps(loop, step_fn, sampler, pose_pool, mesh, stop):
   step = loop.start
   put = lambda batch: parallel.shard_batch(batch, mesh)  # on the prefetch thread
   stop.defer()  # From here a SIGTERM / SIGINT stops the loop after the step in flight.
-  with datasets.prefetch(sampler, depth=3, put_fn=put) as batches:
+  with batching.prefetch(sampler, depth=3, put_fn=put) as batches:
     for step in range(loop.start + 1, config.max_steps + 1):
       loop.state, stats = step_fn(loop.state, next(batches), pose_pool)
       seconds = clock.step_done(loop.state, first=step == loop.start + 1)
