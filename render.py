@@ -22,6 +22,7 @@ from internal import experiment
 from internal import parallel
 from internal import render_config
 from internal import render_utils
+from internal import train_clock
 from internal import video
 from internal import views as views_lib
 from internal.errors import ConfigError
@@ -82,9 +83,11 @@ def render_run(config, views, normals, desc='render'):
   model = experiment.build_model(config)
   state = experiment.restore_state(config, model, views)
   step = int(state.step)
+  mask_step = train_clock.schedule_step_of(config, step,
+                                           train_clock.record_for(config.checkpoint_dir, step))
   render_fn = render_utils.make_render_fn(model, config, compute_normals=normals,
                                            mesh=parallel.make_mesh())
-  return step, render_utils.render_views(render_fn, state.params, step, views,
+  return step, render_utils.render_views(render_fn, state.params, mask_step, views,
                                          config.render_chunk_size, desc)
 
 

@@ -45,6 +45,11 @@ class Config:
   max_steps: int = 44000  # Train steps; steps count from 1.
   max_train_seconds: Optional[float] = None  # Stop (and checkpoint) after this wall time of
   #   training, counted from the end of the first (compiling) step; None: run to max_steps.
+  schedule_clock: str = 'steps'  # What the learning rate, frequency mask and RegNeRF anneals
+  #   follow: 'steps' (training ends at max_steps), or 'seconds' (the position a max_steps
+  #   schedule would reach at the same fraction of max_train_seconds, which it needs; training
+  #   ends at the budget however many steps that takes, so an equal-time comparison ends every
+  #   schedule at the budget).
   lr_schedule: str = 'log_linear'  # 'log_linear' (mip-NeRF: lr_init -> lr_final over max_steps)
   #   or 'exponential' (NeRF: lr_init * lr_decay_rate^(step / lr_decay_steps)).
   lr_decay_rate: float = 0.1  # 'exponential': factor per lr_decay_steps steps.

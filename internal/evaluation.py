@@ -244,15 +244,16 @@ class Evaluator:
     config, views = self.config, self.views
     folder = os.path.join(config.checkpoint_dir, f'eval_step_{step}')
     os.makedirs(folder, exist_ok=True)
+    mask_step = train_clock.schedule_step_of(config, step, clock_record)
     if self.render_compile_seconds is None:
-      self._warm_up(params, step)
+      self._warm_up(params, mask_step)
     per_image = []
     with tqdm.tqdm(total=views.num_images * views.h * views.w, desc='eval', unit='ray',
                    unit_scale=True, dynamic_ncols=True, disable=not self.progress,
                    leave=False) as bar:
       for i in range(views.num_images):
         start = time.perf_counter()
-        out = render_utils.render_image(self.render_fn, params, step,
+        out = render_utils.render_image(self.render_fn, params, mask_step,
                                         views_lib.image_rays(views, i), config.render_chunk_size,
                                         progress=bar.update)
         render_seconds = time.perf_counter() - start

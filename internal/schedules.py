@@ -57,3 +57,33 @@ def log_linear_anneal(step, start, end, num_steps):
     return jnp.asarray(end, jnp.float32)
   progress = jnp.clip(jnp.asarray(step, jnp.float32) / num_steps, 0.0, 1.0)
   return math_utils.log_lerp(progress, start, end)
+
+
+SCHEDULE_CLOCKS = ('steps', 'seconds')  # What the schedules follow (Config.schedule_clock).
+
+
+def schedule_step(clock, step, train_seconds, max_steps, max_train_seconds):
+  """The step every schedule (learning rate, frequency mask, RegNeRF's anneals) reads for the
+  update `step`, taken after `train_seconds` of training.
+
+  'steps': `step` itself. 'seconds': the same position of a `max_steps` schedule that the time
+  is of the budget, 1 + floor((max_steps - 1) t / max_train_seconds) clipped to [1, max_steps]:
+  the first update reads step 1 and an update at or past the budget reads max_steps, however
+  many updates the machine manages.
+
+  Args:
+    clock: 'steps' or 'seconds'.
+    step: int, the update (from 1).
+    train_seconds: float training time before the update (None only with 'steps').
+    max_steps: int, the schedules' length in steps.
+    max_train_seconds: float time budget ('seconds').
+
+  Returns:
+    int.
+  """
+  if clock == 'steps':
+    return int(step)
+  if clock != 'seconds':
+    raise ValueError(f'schedule clock {clock!r} is not one of {SCHEDULE_CLOCKS}')
+  fraction = min(max(float(train_seconds) / float(max_train_seconds), 0.0), 1.0)
+  return min(max_steps, 1 + int((max_steps - 1) * fraction))

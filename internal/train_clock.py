@@ -15,6 +15,7 @@ import time
 import jax
 
 from internal import errors
+from internal import schedules
 from internal.errors import CheckpointError
 
 CLOCK_FILE = 'train_clock.json'
@@ -117,3 +118,15 @@ class WallClock:
         clock._paused += spent
         clock.eval_seconds += spent
     return _Pause()
+
+
+def schedule_step_of(config, step, record):
+  """The schedule position checkpoint `step` was trained at (its frequency mask is rendered with
+  it): `step`, or under Config.schedule_clock = 'seconds' the position its training time
+  reached (`schedules.schedule_step`; the schedules' end when `record` is None)."""
+  if config.schedule_clock != 'seconds':
+    return step
+  if record is None:
+    return config.max_steps
+  return schedules.schedule_step('seconds', step, record['train_seconds'], config.max_steps,
+                                 config.max_train_seconds)

@@ -294,12 +294,13 @@ def _psnr_of_mean_mse(stats):
   return stats
 
 
-def apply_update(state, step, grads, optimizer, config):
-  """Clips `grads` (`clip_gradients`) and applies the guarded Adam step (`guarded_update`) at the
-  learning rate of `step`. Returns (new TrainState, stats of the gradient and the update)."""
+def apply_update(state, step, schedule_step, grads, optimizer, config):
+  """Clips `grads` (`clip_gradients`) and applies the guarded Adam step (`guarded_update`) as
+  update `step` at the learning rate of `schedule_step`. Returns (new TrainState, stats of the
+  gradient and the update)."""
   raw_norm = _tree_norm(grads)
   clipped, stats = clip_gradients(grads, config.grad_max_val, config.grad_max_norm)
-  lr = learning_rate(config, step)
+  lr = learning_rate(config, schedule_step)
   new_state, finite = guarded_update(state, step, clipped, optimizer, lr,
                                      config.skip_nonfinite_updates)
   stats.update(grad_norm_raw=raw_norm, grad_finite=finite.astype(jnp.float32), learning_rate=lr)
@@ -307,7 +308,9 @@ def apply_update(state, step, grads, optimizer, config):
 
 
 def make_train_step(model, config, patch_camera=None) -> Callable:
-  """Builds the pure train step `(state, batch, pose_pool=None) -> (state, stats)`; jit it once.
+  """Builds the pure train step `(state, batch, pose_pool=None, schedule_step=None) -> (state,
+  stats)`; jit it once. `schedule_step` (an int32 scalar, Config.schedule_clock = 'seconds') is
+  the position every schedule reads; None reads the update's own step.
 
   The step's PRNG key is fold_in(key(seed), step), so resuming from a checkpoint repeats the exact
   random stream of an uninterrupted run.
@@ -337,20 +340,24 @@ def make_train_step(model, config, patch_camera=None) -> Callable:
     loss_fn = make_loss_fn(model, config, key, batch, masks, patch_rays, tv_mult)
     return jax.grad(loss_fn, has_aux=True)(params)
 
-  def train_step(state: TrainState, batch, pose_pool=None) -> (TrainState, Dict[str, jnp.ndarray]):
+  def train_step(state: TrainState, batch, pose_pool=None,
+                 schedule_step=None) -> (TrainState, Dict[str, jnp.ndarray]):
     step = state.step + 1
+    # The schedules' position: the step itself, or (Config.schedule_clock = 'seconds') the one
+    # the host computed from the training time (`schedules.schedule_step`).
+    at = step if schedule_step is None else jnp.asarray(schedule_step, jnp.int32)
     key = jax.random.fold_in(base_key, step)
-    masks = freq_reg.frequency_masks(config, model, step)
-    fraction = near_far_fraction(config, step)
-    grad_fn = lambda index, part: micro_grads(state.params, step, jax.random.fold_in(key, index),
+    masks = freq_reg.frequency_masks(config, model, at)
+    fraction = near_far_fraction(config, at)
+    grad_fn = lambda index, part: micro_grads(state.params, at, jax.random.fold_in(key, index),
                                               part, pose_pool, masks, fraction)
     grads, stats = accumulate_gradients(grad_fn, batch, config.grad_accum_steps)
     if config.grad_accum_steps > 1:
       stats = _psnr_of_mean_mse(stats)
-    new_state, update_stats = apply_update(state, step, grads, optimizer, config)
+    new_state, update_stats = apply_update(state, step, at, grads, optimizer, config)
     stats.update(update_stats)
-    stats.update(point_mask_mean=jnp.mean(masks[0]),
-                 freq_reg_front=freq_reg.frequency_front(config, step), near_far_fraction=fraction,
+    stats.update(point_mask_mean=jnp.mean(masks[0]), schedule_step=at,
+                 freq_reg_front=freq_reg.frequency_front(config, at), near_far_fraction=fraction,
                  skipped_updates=new_state.skipped_updates,
                  consecutive_skips=new_state.consecutive_skips)
     return new_state, stats

@@ -13,10 +13,12 @@ pieces, in the order a run meets them:
   - `finish`: the checkpoint of a stopped run, or the summary of a finished one.
 """
 import contextlib
+import itertools
 import time
 from typing import Any, NamedTuple, Optional
 
 import jax
+import numpy as np
 import tqdm
 
 from internal import banner
@@ -29,6 +31,7 @@ from internal import logging_utils
 from internal import parallel
 from internal import render_utils
 from internal import run_lock
+from internal import schedules
 from internal import skip_guard
 from internal import stop_signals
 from internal import train_clock
@@ -69,10 +72,11 @@ def closing(stack, close):
   stack.push(exit_fn)
 
 
-def log_test_render(logger, render_fn, state, test_views, config, step):
-  """Renders test view 0 into TensorBoard."""
+def log_test_render(logger, render_fn, state, test_views, config, step, mask_step):
+  """Renders test view 0 (with the frequency mask of `mask_step`) into TensorBoard at `step`."""
   rays = views_lib.image_rays(test_views, 0)
-  out = render_utils.render_image(render_fn, state.params, step, rays, config.render_chunk_size)
+  out = render_utils.render_image(render_fn, state.params, mask_step, rays,
+                                  config.render_chunk_size)
   logger.image(step, 'test/rgb', out['rgb'])
   logger.image(step, 'test/rgb_target', test_views.images[0])
   depth = (out['distance'] - test_views.near) / (test_views.far - test_views.near)
@@ -154,13 +158,27 @@ def train(config):
     state = restored_state(inputs, checkpointer)
     start = int(state.step)
     resumed = resumed_clock(config, checkpointer, start)
-    if start >= config.max_steps:
-      print(f'Step {start} already reaches Config.max_steps = {config.max_steps}; nothing to '
-            'train.')
+    if finished(config, start, resumed):
       return state
     loop, step_fn, sampler, pose_pool = start_loop(inputs, state, checkpointer, resumed, stack)
     step = run_steps(loop, step_fn, sampler, pose_pool, inputs.mesh, stop)
     return finish(loop, step, stop)
+
+
+def finished(config, start, resumed):
+  """Whether a run restored at step `start` (clock record `resumed`) has nothing left to train:
+  it reached Config.max_steps, or its time budget when time drives the schedules."""
+  if config.schedule_clock == 'seconds':
+    spent = (resumed or {}).get('train_seconds', 0.0)
+    if spent >= config.max_train_seconds:
+      print(f'{spent:.1f} s of training already reach Config.max_train_seconds = '
+            f'{config.max_train_seconds}; nothing to train.')
+      return True
+    return False
+  if start >= config.max_steps:
+    print(f'Step {start} already reaches Config.max_steps = {config.max_steps}; nothing to train.')
+    return True
+  return False
 
 
 def open_logger(config, train_views, num_devices, start, stack):
@@ -181,8 +199,9 @@ def compiled_step(inputs, state):
   state = parallel.replicate(state, mesh)
   pose_pool = None if pose_pool is None else parallel.replicate(pose_pool, mesh)
   step_fn = train_utils.make_train_step(inputs.model, config, patch_camera)
-  if not config.debug_disable_jit:
-    step_fn = parallel.jit_train_step(step_fn, mesh, num_extra_args=1)
+  if not config.debug_disable_jit:  # pose pool (and the schedule step when time drives them)
+    extra = 2 if config.schedule_clock == 'seconds' else 1
+    step_fn = parallel.jit_train_step(step_fn, mesh, num_extra_args=extra)
   return state, step_fn, pose_pool
 
 
@@ -226,7 +245,8 @@ def start_loop(inputs, state, checkpointer, resumed, stack):
                                 sync=bool(config.eval_at_train_seconds))
   evaluator, render_fn, eval_times = evaluation_setup(inputs, clock)
   sampler = batch_sampler(inputs, start)
-  bar = tqdm.tqdm(total=config.max_steps, initial=start, desc='train', dynamic_ncols=True)
+  total = config.max_steps if config.schedule_clock == 'steps' else None  # time ends the run
+  bar = tqdm.tqdm(total=total, initial=start, desc='train', dynamic_ncols=True)
   closing(stack, bar.close)
   loop = Loop(config, state, start, checkpointer, logger, bar, clock, evaluator, render_fn,
               eval_times, inputs.test_views)
@@ -240,15 +260,24 @@ def run_steps(loop, step_fn, sampler, pose_pool, mesh, stop):
   step = loop.start
   put = lambda batch: parallel.shard_batch(batch, mesh)  # on the prefetch thread
   stop.defer()  # From here a SIGTERM / SIGINT stops the loop after the step in flight.
+  by_time = config.schedule_clock == 'seconds'
+  steps = itertools.count(loop.start + 1) if by_time else range(loop.start + 1,
+                                                                 config.max_steps + 1)
+  seconds = clock.offset
   with batching.prefetch(sampler, depth=3, put_fn=put) as batches:
-    for step in range(loop.start + 1, config.max_steps + 1):
-      loop.state, stats = step_fn(loop.state, next(batches), pose_pool)
+    for step in steps:
+      extra = (pose_pool,)
+      if by_time:  # the schedules' position at the time this update starts
+        extra += (np.int32(schedules.schedule_step('seconds', step, seconds, config.max_steps,
+                                                   config.max_train_seconds)),)
+      loop.state, stats = step_fn(loop.state, next(batches), *extra)
       seconds = clock.step_done(loop.state, first=step == loop.start + 1)
       out_of_time = clock.expired(seconds)
       if out_of_time:
         print(f'Stopping at step {step}: Config.max_train_seconds = {config.max_train_seconds} '
               'reached.')
-      loop.after_step(step, stats, seconds, last=step == config.max_steps or out_of_time)
+      loop.after_step(step, stats, seconds,
+                      last=out_of_time or (not by_time and step == config.max_steps))
       if out_of_time or stop.signum:
         break
   return step
@@ -311,7 +340,7 @@ class Loop:
       seconds_per_step = max(seconds - self.last_seconds, 1e-9) / timed_steps
       stats.update(seconds_per_step=seconds_per_step,
                    rays_per_s=self.config.batch_size / seconds_per_step)
-      if not self.projected:  # the first timed interval: say what the run will take
+      if not self.projected and self.config.schedule_clock == 'steps':  # what the run will take
         tqdm.tqdm.write(banner.projection(seconds_per_step, step, self.config.max_steps))
         self.projected = True
     stats.update(train_seconds=seconds, compile_seconds=self.clock.compile_seconds)
@@ -332,7 +361,8 @@ class Loop:
     """Checkpoints and scores `step`, the clock paused, and logs the scores."""
     with self.clock.paused():  # Checkpointing and scoring are not training time.
       self.save_checkpoint(step, seconds)
-      summary = self.evaluator(self.state.params, step, self.clock.record(seconds))
+      summary = self.evaluator(self.state.params, step, self.clock.record(seconds))  # its mask:
+      # the schedule position of `seconds` when time drives the schedules (train_clock)
     self.saved_step = step
     self.write_clock(step, seconds)  # The record again, with this evaluation's time.
     self.logger.scalars(step, {k: v for k, v in summary.items() if isinstance(v, float)},
@@ -345,7 +375,9 @@ class Loop:
     """Renders test view 0 into TensorBoard, the clock paused."""
     with self.clock.paused():
       begin = time.perf_counter()
-      log_test_render(self.logger, self.render_fn, self.state, self.test_views, self.config, step)
+      record = self.clock.record(self.clock.train_seconds())
+      log_test_render(self.logger, self.render_fn, self.state, self.test_views, self.config, step,
+                      train_clock.schedule_step_of(self.config, step, record))
       self.logger.scalars(step, {'render_seconds': time.perf_counter() - begin}, prefix='test/')
 
   def check_skips(self, step):

@@ -21,6 +21,7 @@ from internal import losses
 from internal import lpips
 from internal import models
 from internal import nerf_model
+from internal import schedules
 from internal import train_utils
 from internal.errors import ConfigError
 
@@ -174,6 +175,10 @@ def _check_optimization(c, config):
   """Config's schedule, optimizer, clipping and loss weights."""
   c.at_least('max_steps', 1)
   c.positive('max_train_seconds', optional=True)
+  c.one_of('schedule_clock', schedules.SCHEDULE_CLOCKS)
+  if config.schedule_clock == 'seconds' and config.max_train_seconds is None:
+    raise ConfigError("Config.schedule_clock = 'seconds' makes the schedules follow the time "
+                      'budget; set Config.max_train_seconds.')
   c.one_of('lr_schedule', train_utils.LR_SCHEDULES)
   c.positive('lr_init', limit=FLOAT32_MAX)  # The step computes in float32: 1e39 is inf there.
   if config.lr_schedule == 'log_linear':
