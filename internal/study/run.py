@@ -1,9 +1,11 @@
 """Trains and scores the study's grid (internal/study/plan.py), resumably, and writes its points.
 
-Every run trains for the same training time (Scale.budget_seconds): its max_steps comes from a
-short pilot run of its speed class (seconds per step after compilation, STEP_MARGIN below the
-budget), so its schedules (learning rate, frequency mask, ...) end near the budget, and
-Config.max_train_seconds stops it at the budget if it runs much slower. A finished run
+Every run trains for the same training time (Scale.budget_seconds) with its schedules on the
+clock (Config.schedule_clock = 'seconds'): the learning rate, frequency mask and anneals follow
+the training time, so every run ends exactly at the budget with every schedule finished,
+however fast its steps turn out. The schedules' length in steps (max_steps, which the warm-up
+and anneal lengths are measured against) comes from a short pilot run of its speed class
+(seconds per step after compilation). A finished run
 (OUT/runs/NAME/rows.json) is never trained again and an interrupted one resumes from its last
 timed evaluation (training keeps its clock in train_clock.json); nothing a run wrote is deleted.
 
@@ -29,9 +31,6 @@ from internal.synthetic import scenes
 from internal.synthetic import writers
 
 PILOT_INTERVAL = 5  # Steps per timed interval of a pilot run.
-# Planned steps = budget / pilot rate x this: a run a little slower than its pilot still ends its
-# schedules (at a slightly shorter training time) rather than being cut off before they end.
-STEP_MARGIN = 0.95
 COLUMNS = ('run', 'seed', 'parts', 'scene_kind', 'num_views', 'method', 'num_samples',
            'batch_size', 'net_width', 'matmul_dtype', 'reg_end_ratio', 'mask_mode', 'fixed_ratio',
            'occ_reg_mult', 'occ_reg_range', 'budget_seconds', 'max_steps', 'checkpoint', 'final',
@@ -117,8 +116,8 @@ def _settings_cells(run):
 
 
 def run_rows(run, scale, run_dir, max_steps):
-  """One row per timed evaluation of a finished run (from its eval_step_*/metrics.json); the
-  planned `max_steps` tells whether its schedules ended (final step == max_steps)."""
+  """One row per timed evaluation of a finished run (from its eval_step_*/metrics.json);
+  `max_steps` is the length of its schedules in steps (they follow the clock)."""
   evals = []
   for name in os.listdir(run_dir):
     if name.startswith('eval_step_'):
@@ -149,10 +148,11 @@ def train_run(run, scale, folders, out, pilots):
     return read_json(done, [])
   run_dir = os.path.dirname(done)
   rate = pilot_seconds_per_step(run, scale, folders, out, pilots)
-  max_steps = max(2, int(STEP_MARGIN * scale.budget_seconds / rate))
+  max_steps = max(2, int(scale.budget_seconds / rate))
   evals = tuple(round(f * scale.budget_seconds, 3) for f in scale.eval_fractions)
   config = plan.run_config(run, scale, folders, run_dir, [
       f'Config.max_steps = {max_steps}', f'Config.max_train_seconds = {scale.budget_seconds}',
+      "Config.schedule_clock = 'seconds'",
       f'Config.eval_at_train_seconds = {evals}'])
   training.train(config)
   rows = run_rows(run, scale, run_dir, max_steps)

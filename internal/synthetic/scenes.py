@@ -67,8 +67,16 @@ def _nearest_positive(t0, t1):
   return np.minimum(t0, t1)
 
 
+class _Centred:
+  """Primitives whose texture coordinates are the offset from their `center`."""
+
+  def local(self, points):
+    """Texture coordinates [N, 3]."""
+    return points - np.asarray(self.center)
+
+
 @dataclasses.dataclass(frozen=True)
-class Sphere:
+class Sphere(_Centred):
   """A sphere; texture coordinates are the offset from its centre."""
   center: Vec3
   radius: float
@@ -95,17 +103,13 @@ class Sphere:
     """Unsigned distance [N] from points [N, 3] to the surface."""
     return np.abs(np.linalg.norm(points - np.asarray(self.center), axis=-1) - self.radius)
 
-  def local(self, points):
-    """Texture coordinates [N, 3]."""
-    return points - np.asarray(self.center)
-
   def bounding_radius(self):
     """Radius of the smallest origin-centred ball holding the primitive."""
     return float(np.linalg.norm(self.center)) + self.radius
 
 
 @dataclasses.dataclass(frozen=True)
-class Box:
+class Box(_Centred):
   """An axis-aligned box; texture coordinates are the offset from its centre."""
   center: Vec3
   half_size: Vec3
@@ -136,10 +140,6 @@ class Box:
     outside = np.linalg.norm(np.maximum(q, 0.0), axis=-1)
     inside = np.minimum(q.max(axis=-1), 0.0)
     return np.abs(outside + inside)
-
-  def local(self, points):
-    """Texture coordinates [N, 3]."""
-    return points - np.asarray(self.center)
 
   def bounding_radius(self):
     """Radius of the smallest origin-centred ball holding the primitive."""
