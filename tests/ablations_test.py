@@ -9,7 +9,7 @@ from internal import configs
 from internal import experiment
 from internal.synthetic import scenes
 from internal.synthetic import writers
-from tests import tiny_runs
+from tests.helpers import tiny_runs
 
 
 def _load(*names, bindings=()):

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from internal import encoding
-from tests import float64_reference as ref
+from tests.helpers import float64_reference as ref
 
 _pos_enc = jax.jit(encoding.pos_enc, static_argnums=(1, 2, 3, 4))
 _ipe = jax.jit(encoding.integrated_pos_enc, static_argnums=(2, 3, 4, 5))

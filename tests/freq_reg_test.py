@@ -10,7 +10,7 @@ from internal import configs
 from internal import encoding
 from internal import freq_reg
 from internal import models
-from tests import float64_reference as ref
+from tests.helpers import float64_reference as ref
 
 T = 30  # a small schedule, checked at every step 0 .. T + 3
 STEPS = np.arange(T + 4)

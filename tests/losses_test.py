@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from internal import losses
-from tests import float64_reference as ref
+from tests.helpers import float64_reference as ref
 
 _occ_loss = jax.jit(losses.occlusion_loss, static_argnums=(2, 3, 4))
 _occ_mask = jax.jit(losses.occlusion_mask, static_argnums=(1, 2, 3))

@@ -8,7 +8,7 @@ import pytest
 import scipy.ndimage
 
 from internal import lpips
-import torch_pickle
+from tests.helpers import torch_pickle
 
 SIZE = 64
 # sha256 of the five v0.1 VGG lin weight vectors (float32 little-endian, tap order, concatenated)

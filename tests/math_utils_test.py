@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from internal import math_utils
-from tests import float64_reference as ref
+from tests.helpers import float64_reference as ref
 
 _reduce = jax.jit(math_utils.reduce_angle)
 _sin_cos = jax.jit(math_utils.sin_cos)

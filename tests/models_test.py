@@ -7,7 +7,7 @@ import pytest
 
 from internal import models
 from internal.rays import Rays
-from tests import float64_reference as ref
+from tests.helpers import float64_reference as ref
 
 NUM_RAYS, NUM_SAMPLES = 8, 16
 RGB_PAD = 0.001

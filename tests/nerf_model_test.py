@@ -16,8 +16,8 @@ from internal import train_clock
 from internal import train_utils
 from internal.synthetic import scenes
 from internal.synthetic import writers
-from tests import float64_reference as ref
-from tests import tiny_runs
+from tests.helpers import float64_reference as ref
+from tests.helpers import tiny_runs
 from tests import train_utils_test
 
 NUM_COARSE, NUM_FINE = 8, 8

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from internal import ray_sampling
-from tests import float64_reference as ref
+from tests.helpers import float64_reference as ref
 
 _frustum = jax.jit(ray_sampling.conical_frustum_to_gaussian)
 _cylinder = jax.jit(ray_sampling.cylinder_to_gaussian)

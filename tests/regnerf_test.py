@@ -16,7 +16,7 @@ from internal.rays import Rays
 from internal.synthetic import scenes
 from internal.synthetic import writers
 from tests import random_poses_test
-from tests import tiny_runs
+from tests.helpers import tiny_runs
 from tests import train_utils_test
 
 _tv_map = jax.jit(losses.depth_tv_map, static_argnums=(2,))

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from internal import rendering
-from tests import float64_reference as ref
+from tests.helpers import float64_reference as ref
 
 _alpha_weights = jax.jit(rendering.compute_alpha_weights)
 _weights = lambda *args: _alpha_weights(*args)[:2]

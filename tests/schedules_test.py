@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from internal import schedules
-from tests import float64_reference as ref
+from tests.helpers import float64_reference as ref
 
 PAPER = dict(lr_init=2e-3, lr_final=2e-5, max_steps=44000, lr_delay_steps=512, lr_delay_mult=0.01)
 

@@ -16,7 +16,7 @@ from internal import losses
 from internal import ray_sampling
 from internal import rendering
 from internal import schedules
-from tests import float64_reference as ref
+from tests.helpers import float64_reference as ref
 
 RESULTS = {}  # (case, measure) -> (worst error, tolerance)
 

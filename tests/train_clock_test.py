@@ -8,7 +8,7 @@ import pytest
 from internal import errors
 from internal import logging_utils
 from internal import train_clock
-from tests import tiny_runs
+from tests.helpers import tiny_runs
 
 
 class FakeState:

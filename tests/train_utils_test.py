@@ -12,7 +12,7 @@ from internal import configs
 from internal import models
 from internal import train_utils
 from internal.rays import Batch, Rays
-from tests import float64_reference as ref
+from tests.helpers import float64_reference as ref
 
 NUM_RAYS = 256
 
