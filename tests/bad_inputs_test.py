@@ -4,7 +4,8 @@ Every case must end with exit status 1 and one `error: ...` line naming the sett
 must leave the run folder as it was (a fresh run's folder is not even created). Most cases fail
 before JAX compiles anything, so they call the scripts' `main(argv)` in this process (the same
 code path as the command line, which only adds the interpreter's printing of the SystemExit
-message); a handful run as real subprocesses to check the whole stderr.
+message); a handful run as real subprocesses to check the whole stderr. The Blender scene
+`scene` and the 4-step run `trained` are fixtures of conftest.py.
 """
 import hashlib
 import json
@@ -22,30 +23,7 @@ import train
 from internal import run_lock
 from internal.synthetic import scenes
 from internal.synthetic import writers
-
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-DEMO = os.path.join(ROOT, 'configs', 'demo.gin')
-TINY = ['Config.synthetic_scene = None', 'Config.num_train_views = None',
-        'Config.num_test_views = 2', 'Config.max_steps = 4', 'Config.batch_size = 32',
-        'Config.checkpoint_every = 2', 'Config.print_every = 1', 'Config.visualize_every = 0',
-        'Config.compute_lpips = False', 'Config.render_chunk_size = 64',
-        'MipNerfModel.num_samples = 8', 'MLP.net_depth = 2', 'MLP.net_width = 16',
-        'MLP.net_width_condition = 8', 'MLP.skip_layer = 2']
-
-
-def argv(data_dir, run_dir, *bindings, gin_configs=(DEMO,), extra=()):
-  return (['--gin_configs', *gin_configs, '--gin_bindings', f"Config.data_dir = '{data_dir}'",
-           f"Config.checkpoint_dir = '{run_dir}'", *TINY, *bindings] + list(extra))
-
-
-def fails(script, args):
-  """The one-line message of a script's failure (asserting status 1 and one line)."""
-  with pytest.raises(SystemExit) as info:
-    script.main(args)
-  message = info.value.code
-  assert isinstance(message, str), f'exit status {message!r}, not an error message'
-  assert message.startswith('error: ') and '\n' not in message, message
-  return message
+from tests.helpers.script_runs import DEMO, ROOT, argv, fails
 
 
 def snapshot(folder):
@@ -62,13 +40,6 @@ def snapshot(folder):
 
 
 @pytest.fixture(scope='module')
-def scene(tmp_path_factory):
-  folder = str(tmp_path_factory.mktemp('blender'))
-  writers.write_scene(scenes.get_scene('spheres'), folder, 16, num_train=4, num_val=1, num_test=2)
-  return folder
-
-
-@pytest.fixture(scope='module')
 def llff_scene(tmp_path_factory):
   folder = str(tmp_path_factory.mktemp('llff'))
   writers.write_scene(scenes.get_scene('forward'), folder, 32, fmt='llff', num_views=10,
@@ -81,15 +52,6 @@ def dtu_root(tmp_path_factory):
   folder = str(tmp_path_factory.mktemp('dtu'))
   writers.write_scene(scenes.get_scene('table'), folder, 16, fmt='dtu')
   return folder
-
-
-@pytest.fixture(scope='module')
-def trained(scene, tmp_path_factory):
-  """A 4-step run (checkpoints 2 and 4) of the tiny model on `scene`."""
-  run_dir = str(tmp_path_factory.mktemp('run'))
-  train.main(argv(scene, run_dir))
-  assert sorted(os.listdir(os.path.join(run_dir, 'checkpoints'))) == ['2', '4']
-  return run_dir
 
 
 # (case id, bindings, words the message must contain). Each fails before anything is written.

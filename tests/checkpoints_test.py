@@ -17,9 +17,8 @@ from internal import checkpoints
 from internal import errors
 from internal import train_clock
 from internal import train_utils
-from tests import bad_inputs_test
-
-scene = bad_inputs_test.scene  # the tiny Blender scene fixture
+from tests.helpers import script_runs
+from tests.helpers.checkpoint_files import array_files, flip_a_bit
 
 
 def state(step, width=4, scale=1.0):
@@ -39,17 +38,6 @@ def run(tmp_path):
     c.save(state(5))
     c.save(state(10))
   return run_dir
-
-
-def array_files(run_dir, step):
-  folder = os.path.join(run_dir, 'checkpoints', str(step), 'default')
-  return sorted(glob.glob(os.path.join(folder, 'ocdbt.process_0', 'd', '*')), key=os.path.getsize)
-
-
-def flip_a_bit(path):
-  data = bytearray(open(path, 'rb').read())
-  data[len(data) // 2] ^= 0x04
-  open(path, 'wb').write(data)
 
 
 def test_save_commits_with_a_manifest_and_restores(run):
@@ -217,7 +205,7 @@ def test_a_really_full_disk_is_one_line(tmp_path):
 def test_a_full_disk_during_training_is_one_line_and_the_clock_only_records_commits(
     scene, tmp_path, monkeypatch):
   """train.py on a small tmpfs that fills up after checkpoint 2 (skipped where mounting is not
-  permitted)."""
+  permitted); `scene` is conftest.py's tiny Blender scene."""
   folder = str(tmp_path / 'small')
   if not _mount_tmpfs(folder, '8m'):
     pytest.skip('cannot mount a tmpfs here')
@@ -233,7 +221,7 @@ def test_a_full_disk_during_training_is_one_line_and_the_clock_only_records_comm
               f.write(b'\0' * 65536)
     monkeypatch.setattr(train_clock, 'write_record', write_then_fill_the_disk)
     run_dir = os.path.join(folder, 'run')
-    message = bad_inputs_test.fails(train, bad_inputs_test.argv(
+    message = script_runs.fails(train, script_runs.argv(
         scene, run_dir, 'Config.max_steps = 6', 'Config.print_every = 100'))
     assert 'no space left on device while writing checkpoint 4' in message, message
     assert 'resumes from step 2' in message

@@ -1,7 +1,17 @@
-"""Every test starts from an empty gin configuration, so bindings a test parsed (through
-configs.load_config) cannot leak into the defaults another test's Config() reads."""
+"""Fixtures for every test module.
+
+Every test starts from an empty gin configuration, so bindings a test parsed (through
+configs.load_config) cannot leak into the defaults another test's Config() reads.
+
+`scene` and `trained` are module-scoped: each module that asks for them writes the scene, and
+trains the tiny run, once."""
+import os
+
 import gin
 import pytest
+
+import train
+from tests.helpers import script_runs
 
 
 @pytest.fixture(autouse=True)
@@ -9,3 +19,20 @@ def _clear_gin_config():
   gin.clear_config()
   yield
   gin.clear_config()
+
+
+@pytest.fixture(scope='module')
+def scene(tmp_path_factory):
+  """The folder of script_runs' tiny Blender scene."""
+  folder = str(tmp_path_factory.mktemp('blender'))
+  script_runs.write_scene(folder)
+  return folder
+
+
+@pytest.fixture(scope='module')
+def trained(scene, tmp_path_factory):
+  """A 4-step run (checkpoints 2 and 4) of the tiny model on `scene`, by train.py's main."""
+  run_dir = str(tmp_path_factory.mktemp('run'))
+  train.main(script_runs.argv(scene, run_dir))
+  assert sorted(os.listdir(os.path.join(run_dir, 'checkpoints'))) == ['2', '4']
+  return run_dir

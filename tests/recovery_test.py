@@ -1,6 +1,7 @@
 """Runs that must not be lost or silently ruined: a damaged latest checkpoint, a diverging
 learning rate, and evaluating on purpose with --force (tiny runs, in-process). The full disk
-during training is in checkpoints_test.py."""
+during training is in checkpoints_test.py. `scene` and `trained` (4 steps, checkpoints 2 and 4)
+are conftest.py's fixtures."""
 import json
 import os
 import shutil
@@ -12,11 +13,8 @@ import render
 import train
 from internal import checkpoints
 from internal import train_clock
-from tests import bad_inputs_test
-from tests import checkpoints_test
-
-argv, fails, scene = bad_inputs_test.argv, bad_inputs_test.fails, bad_inputs_test.scene
-trained = bad_inputs_test.trained  # 4 steps, checkpoints 2 and 4
+from tests.helpers.checkpoint_files import array_files, flip_a_bit
+from tests.helpers.script_runs import argv, fails
 
 
 @pytest.fixture
@@ -24,7 +22,7 @@ def damaged(trained, tmp_path):
   """A copy of the run whose newest checkpoint (4) has a flipped bit in an array file."""
   run_dir = str(tmp_path / 'run')
   shutil.copytree(trained, run_dir)
-  checkpoints_test.flip_a_bit(checkpoints_test.array_files(run_dir, 4)[-1])
+  flip_a_bit(array_files(run_dir, 4)[-1])
   return run_dir
 
 

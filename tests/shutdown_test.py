@@ -2,7 +2,8 @@
 
 Two tiny runs train at once; a third process on the first run's folder is refused; then SIGTERM
 stops the first and SIGINT the second: each finishes its step, writes a checkpoint and its clock
-record, releases the folder and exits with 128 + the signal number and one line.
+record, releases the folder and exits with 128 + the signal number and one line. `scene` is
+conftest.py's tiny Blender scene.
 """
 import os
 import re
@@ -11,30 +12,18 @@ import subprocess
 import sys
 import time
 
-import pytest
-
 from internal import logging_utils
 from internal import run_lock
 from internal import train_clock
-from internal.synthetic import scenes
-from internal.synthetic import writers
-from tests import bad_inputs_test
+from tests.helpers.script_runs import ROOT, argv
 
-ROOT = bad_inputs_test.ROOT
 LONG = ['Config.max_steps = 100000', 'Config.checkpoint_every = 1000000',
         'Config.print_every = 1']
 
 
-@pytest.fixture(scope='module')
-def scene(tmp_path_factory):
-  folder = str(tmp_path_factory.mktemp('scene'))
-  writers.write_scene(scenes.get_scene('spheres'), folder, 16, num_train=4, num_val=1, num_test=2)
-  return folder
-
-
 def start(scene, run_dir, *bindings):
   return subprocess.Popen([sys.executable, os.path.join(ROOT, 'train.py')]
-                          + bad_inputs_test.argv(scene, run_dir, *LONG, *bindings), cwd=ROOT,
+                          + argv(scene, run_dir, *LONG, *bindings), cwd=ROOT,
                           env=dict(os.environ, PYTHONUNBUFFERED='1'), stdout=subprocess.PIPE,
                           stderr=subprocess.PIPE, text=True)
 
