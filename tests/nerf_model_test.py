@@ -18,7 +18,7 @@ from internal.synthetic import scenes
 from internal.synthetic import writers
 from tests.helpers import float64_reference as ref
 from tests.helpers import tiny_runs
-from tests import train_utils_test
+from tests.helpers import train_states
 
 NUM_COARSE, NUM_FINE = 8, 8
 
@@ -32,7 +32,7 @@ def _model():
 @pytest.fixture(scope='module')
 def setup():
   model = _model()
-  batch = train_utils_test._batch(n=32)
+  batch = train_states.sphere_batch(n=32)
   point_mask = jnp.ones(model.point_band_ids().shape)
   view_mask = jnp.ones(model.view_band_ids().shape)
   key = jax.random.key(0)

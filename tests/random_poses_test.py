@@ -8,33 +8,9 @@ import pytest
 from internal import camera
 from internal import random_poses
 from internal import views as views_lib
+from tests.helpers import tiny_views
 
 P = 8
-
-
-def _views(kind):
-  """Tiny training views without files: three cameras of each dataset's geometry."""
-  common = dict(alphas=None, depths=None, names=('a', 'b', 'c'), ids=np.arange(3))
-  if kind == 'blender':
-    eyes = [[4.0, 0.0, 1.0], [0.0, 3.8, 1.8], [-2.0, -3.0, 1.5]]
-    c2w = np.stack([camera.look_at(e, [0.0, 0.0, 0.0]) for e in eyes])
-    return views_lib.Views(images=np.zeros((3, 16, 16, 3), np.float32), c2w=c2w.astype(np.float32),
-                           focal=20.0, h=16, w=16, near=2.0, far=6.0, **common)
-  if kind == 'dtu':
-    focus = np.array([0.0, 0.0, -1.2])
-    eyes = [[-0.3, -0.1, 0.1], [0.6, 0.0, 0.0], [-0.7, 0.3, -0.1]]
-    c2w = np.stack([camera.look_at(e, focus, up=(0.0, 1.0, 0.0)) for e in eyes])
-    k = np.array([[30.0, 0.2, 15.2], [0.0, 32.0, 11.7], [0.0, 0.0, 1.0]])
-    intrinsics = np.stack([k, k * [[1.02], [0.98], [1.0]], k]).astype(np.float32)
-    return views_lib.Views(images=np.zeros((3, 24, 32, 3), np.float32), c2w=c2w.astype(np.float32),
-                           focal=31.0, h=24, w=32, near=0.5, far=3.5, intrinsics=intrinsics,
-                           ray_kind='near_origin', **common)
-  focus = np.array([0.0, 0.0, -5.0])
-  eyes = [[-0.3, -0.2, 0.0], [0.05, 0.1, 0.01], [0.25, 0.1, -0.02]]
-  c2w = np.stack([camera.look_at(e, focus, up=(0.0, 1.0, 0.0)) for e in eyes])
-  return views_lib.Views(images=np.zeros((3, 12, 16, 3), np.float32), c2w=c2w.astype(np.float32),
-                         focal=14.0, h=12, w=16, near=0.0, far=1.0, ray_kind='ndc',
-                         bounds=np.tile(np.float32([[1.3, 7.0]]), (3, 1)), **common)
 
 
 KINDS = ('blender', 'dtu', 'llff')
@@ -42,7 +18,7 @@ KINDS = ('blender', 'dtu', 'llff')
 
 @functools.lru_cache(maxsize=None)
 def _patches(kind, num_patches=6, pool_size=5):
-  views = _views(kind)
+  views = tiny_views.for_dataset(kind)
   pool = random_poses.pose_pool(kind, views, pool_size, seed=3)
   cam = views_lib.camera_model(views)
   fn = jax.jit(lambda key, pool: random_poses.sample_patches(key, cam, pool, num_patches, P))
@@ -113,7 +89,7 @@ def test_patches_are_contiguous_pixel_grids_of_one_camera(kind):
 
 
 def test_blender_poses_on_the_upper_sphere_looking_at_the_origin():
-  views = _views('blender')
+  views = tiny_views.for_dataset('blender')
   pool = random_poses.pose_pool('blender', views, 200, seed=0).astype(np.float64)
   radius = np.linalg.norm(views.c2w[:, :3, 3], axis=-1).mean()
   np.testing.assert_allclose(np.linalg.norm(pool[:, :3, 3], axis=-1), radius, rtol=1e-6)
@@ -123,7 +99,7 @@ def test_blender_poses_on_the_upper_sphere_looking_at_the_origin():
 
 
 def test_dtu_poses_on_the_cap_of_the_training_cameras():
-  views = _views('dtu')
+  views = tiny_views.for_dataset('dtu')
   centre = random_poses.scene_centre(views)
   c2w = views.c2w.astype(np.float64)
   assert _axis_miss(c2w, centre).max() < 1e-5  # these cameras all look at one point
@@ -142,7 +118,7 @@ def test_dtu_poses_on_the_cap_of_the_training_cameras():
 
 
 def test_llff_poses_within_the_spread_looking_at_the_focus():
-  views = _views('llff')
+  views = tiny_views.for_dataset('llff')
   pool = random_poses.pose_pool('llff', views, 300, seed=0).astype(np.float64)
   c2w = views.c2w.astype(np.float64)
   centre = camera.average_pose(c2w)
@@ -158,7 +134,7 @@ def test_llff_poses_within_the_spread_looking_at_the_focus():
 
 
 def test_pools_are_seeded_and_checked():
-  views = _views('dtu')
+  views = tiny_views.for_dataset('dtu')
   a = random_poses.pose_pool('dtu', views, 10, seed=4)
   np.testing.assert_array_equal(a, random_poses.pose_pool('dtu', views, 10, seed=4))
   assert not np.array_equal(a, random_poses.pose_pool('dtu', views, 10, seed=5))

@@ -15,9 +15,9 @@ from internal import views as views_lib
 from internal.rays import Rays
 from internal.synthetic import scenes
 from internal.synthetic import writers
-from tests import random_poses_test
 from tests.helpers import tiny_runs
-from tests import train_utils_test
+from tests.helpers import tiny_views
+from tests.helpers import train_states
 
 _tv_map = jax.jit(losses.depth_tv_map, static_argnums=(2,))
 
@@ -166,11 +166,11 @@ def regnerf_step():
   # the smallest graph that still trains (a much faster compile)
   model = models.MipNerfModel(num_levels=1, num_samples=2, use_viewdirs=False, max_deg_point=2,
                               mlp=models.MLP(net_depth=1, net_width=8))
-  views = random_poses_test._views('dtu')
+  views = tiny_views.for_dataset('dtu')
   cam = views_lib.camera_model(views)
   pool = jnp.asarray(random_poses.pose_pool('dtu', views, 8, seed=0))
-  batch = train_utils_test._batch(n=64)
-  state = train_utils_test._create_state(model, config, batch)
+  batch = train_states.sphere_batch(n=64)
+  state = train_states.create_state(model, config, batch)
   step = jax.jit(train_utils.make_train_step(model, config, cam))
   return config, step, state, batch, pool
 
@@ -188,7 +188,7 @@ def test_train_step_renders_patches_and_logs_the_losses(regnerf_step):
     assert stats['loss'] == pytest.approx(
         stats['loss_color'] + stats['loss_depth_tv_weighted'], rel=1e-5)
     assert 'psnr_level0' in stats and 'psnr_level1' not in stats  # patches are not scored
-    assert not train_utils_test._trees_equal(new_state.params, state.params)
+    assert not train_states.trees_equal(new_state.params, state.params)
     fractions.append(float(stats['near_far_fraction']))
     state = new_state
   assert fractions == [0.625, 0.75, 0.875]  # steps 1..3 with N = 4: 0.5 + 0.5 step / 4
@@ -202,7 +202,7 @@ def test_depth_smoothness_alone_moves_the_parameters(regnerf_step):
   no_colour = batch.replace(rays=batch.rays.replace(lossmult=0 * batch.rays.lossmult))
   new_state, stats = step(state, no_colour, pool)
   assert float(stats['loss_color']) == 0.0 and float(stats['grad_norm']) > 0
-  assert not train_utils_test._trees_equal(new_state.params, state.params)
+  assert not train_states.trees_equal(new_state.params, state.params)
 
 
 def test_patches_need_a_camera_and_a_pool(regnerf_step):
@@ -210,7 +210,7 @@ def test_patches_need_a_camera_and_a_pool(regnerf_step):
   model = models.MipNerfModel(num_samples=4)
   with pytest.raises(ValueError, match='patch_camera'):
     train_utils.make_train_step(model, config)
-  cam = views_lib.camera_model(random_poses_test._views('dtu'))
+  cam = views_lib.camera_model(tiny_views.for_dataset('dtu'))
   with pytest.raises(ValueError, match='pose_pool'):
     train_utils.make_train_step(model, config, cam)(state, batch)
 

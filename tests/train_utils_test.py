@@ -11,16 +11,15 @@ import pytest
 from internal import configs
 from internal import models
 from internal import train_utils
-from internal.rays import Batch, Rays
+from internal.rays import Batch
 from tests.helpers import float64_reference as ref
-
-NUM_RAYS = 256
+from tests.helpers import train_states
 
 
 def _config(**overrides):
   gin.clear_config()  # no bindings from other tests leak into the defaults
   settings = dict(max_steps=60, lr_init=1e-2, lr_final=1e-3, lr_delay_steps=5, lr_delay_mult=0.01,
-                  batch_size=NUM_RAYS)
+                  batch_size=train_states.NUM_RAYS)
   settings.update(overrides)
   return configs.Config(**settings)
 
@@ -30,49 +29,20 @@ def _model(num_levels=2, num_samples=16):
   return models.MipNerfModel(num_levels=num_levels, num_samples=num_samples, mlp=mlp)
 
 
-def _batch(seed=0, n=NUM_RAYS):
-  """Rays from a sphere of radius 4 towards the origin; colours a smooth function of direction."""
-  rng = np.random.default_rng(seed)
-  origins = rng.normal(size=(n, 3))
-  origins = 4 * origins / np.linalg.norm(origins, axis=-1, keepdims=True)
-  directions = rng.normal(size=(n, 3)) * 0.3 - origins
-  directions /= np.linalg.norm(directions, axis=-1, keepdims=True)
-  ones = np.ones((n, 1))
-  f = lambda a: np.asarray(a, np.float32)
-  rays = Rays(origins=f(origins), directions=f(directions), viewdirs=f(directions),
-              radii=f(ones * 0.002), near=f(ones * 2), far=f(ones * 6), lossmult=f(ones))
-  return Batch(rays=rays, rgb=f(0.5 + 0.3 * directions))
-
-
-def _create_state(model, config, batch):
-  """create_train_state under jit (eager init is slow on CPU); same result."""
-  example = jax.tree_util.tree_map(lambda a: a[:4], batch.rays)
-  return jax.jit(lambda rays: train_utils.create_train_state(model, config, rays))(example)
-
-
 @pytest.fixture(scope='module')
 def setup():
   config = _config()
   model = _model()
-  batch = _batch()
-  state = _create_state(model, config, batch)
+  batch = train_states.sphere_batch()
+  state = train_states.create_state(model, config, batch)
   step = jax.jit(train_utils.make_train_step(model, config))
   return dict(config=config, model=model, batch=batch, state=state, step=step)
-
-
-def _leaves(tree):
-  return [np.asarray(a) for a in jax.tree_util.tree_leaves(tree)]
-
-
-def _trees_equal(a, b):
-  la, lb = _leaves(a), _leaves(b)
-  return len(la) == len(lb) and all(np.array_equal(x, y, equal_nan=True) for x, y in zip(la, lb))
 
 
 def test_fresh_state(setup):
   state = setup['state']
   assert int(state.step) == 0 and int(state.skipped_updates) == 0
-  assert all(np.all(np.isfinite(a)) for a in _leaves(state.params))
+  assert all(np.all(np.isfinite(a)) for a in train_states.leaves(state.params))
 
 
 def test_loss_falls_on_a_tiny_problem(setup):
@@ -101,8 +71,9 @@ def test_first_update_uses_the_schedule_at_step_1(setup):
   assert float(stats['learning_rate']) == pytest.approx(lr1, rel=1e-5)
   # Independently of the logged value: Adam's first step is g / (|g| + eps) per entry, so every
   # parameter with a non-negligible gradient moves by lr(1) (bias-corrected moments).
-  old = np.concatenate([a.ravel() for a in _leaves(state.params)]).astype(np.float64)
-  new = np.concatenate([a.ravel() for a in _leaves(new_state.params)]).astype(np.float64)
+  flat = lambda params: np.concatenate([a.ravel() for a in train_states.leaves(params)])
+  old = flat(state.params).astype(np.float64)
+  new = flat(new_state.params).astype(np.float64)
   moved = np.abs(new - old)
   assert moved.max() <= lr1 * (1 + 1e-3)
   # (entries whose gradient is masked to ~1e-8 by the frequency mask move by less)
@@ -127,7 +98,8 @@ def test_clipping_stats_of_a_real_step(setup):
 def test_clip_gradients_spreads_a_nan_and_clips_infinities_as_the_release():
   tree = {'a': jnp.float32([0.05, -0.02, np.nan]), 'b': jnp.float32([1.0, -0.3])}
   clipped, _ = train_utils.clip_gradients(tree, 0.1, 0.1)
-  assert all(np.all(np.isnan(a)) for a in _leaves(clipped))  # the norm multiplier is NaN
+  # the norm multiplier is NaN
+  assert all(np.all(np.isnan(a)) for a in train_states.leaves(clipped))
   tree = {'a': jnp.float32([np.inf, -np.inf, 0.0])}
   clipped, stats = train_utils.clip_gradients(tree, 0.1, 0.0)
   np.testing.assert_array_equal(clipped['a'], np.float32([0.1, -0.1, 0.0]))
@@ -170,7 +142,7 @@ def test_clip_gradients_bounds_and_order(seed, scale, max_val, max_norm):
   tree = _random_tree(seed, scale)
   clipped, stats = jax.jit(lambda t: train_utils.clip_gradients(t, max_val, max_norm))(tree)
   expected, expected_value = _np_clip(tree, max_val, max_norm)
-  for got, want in zip(_leaves(clipped), expected):
+  for got, want in zip(train_states.leaves(clipped), expected):
     np.testing.assert_allclose(got, want, rtol=2e-6, atol=1e-12)
   # the release's statistics: norm and max |g| after the value clip, norm after both
   value_norm = np.sqrt(sum(np.sum(a**2) for a in expected_value))
@@ -181,9 +153,9 @@ def test_clip_gradients_bounds_and_order(seed, scale, max_val, max_norm):
       np.sqrt(sum(np.sum(a**2) for a in expected)), rel=2e-6)
   if max_val > 0:  # exact bound
     assert float(stats['grad_abs_max']) <= np.float32(max_val)
-    assert max(np.abs(a).max() for a in _leaves(clipped)) <= np.float32(max_val)
+    assert max(np.abs(a).max() for a in train_states.leaves(clipped)) <= np.float32(max_val)
   if max_norm > 0:
-    norm = np.sqrt(sum(np.sum(a.astype(np.float64)**2) for a in _leaves(clipped)))
+    norm = np.sqrt(sum(np.sum(a.astype(np.float64)**2) for a in train_states.leaves(clipped)))
     # Bounded up to float32 rounding of g * (max_norm / |g|): measured <= 6.7e-7 relative above
     # (over 200 random trees); the same holds for optax.clip_by_global_norm in the release.
     assert norm <= max_norm * (1 + 2e-6)
@@ -216,16 +188,16 @@ def test_nan_gradient_is_skipped(setup, kind):
   bad = _nan_batches(setup['batch'])[kind]
   new_state, stats = step(state, bad)
   assert float(stats['grad_finite']) == 0.0
-  assert _trees_equal(new_state.params, state.params)
-  assert _trees_equal(new_state.opt_state, state.opt_state)
+  assert train_states.trees_equal(new_state.params, state.params)
+  assert train_states.trees_equal(new_state.opt_state, state.opt_state)
   assert int(new_state.skipped_updates) == int(state.skipped_updates) + 1
   assert int(new_state.step) == int(state.step) + 1  # the schedule still advances
   # a good batch afterwards trains normally and keeps the count
   after, stats = step(new_state, setup['batch'])
   assert float(stats['grad_finite']) == 1.0
   assert int(after.skipped_updates) == 1 and int(after.step) == int(state.step) + 2
-  assert not _trees_equal(after.params, state.params)
-  assert all(np.all(np.isfinite(a)) for a in _leaves(after.params))
+  assert not train_states.trees_equal(after.params, state.params)
+  assert all(np.all(np.isfinite(a)) for a in train_states.leaves(after.params))
 
 
 def test_an_update_that_overflows_is_skipped(setup):
@@ -236,13 +208,13 @@ def test_an_update_that_overflows_is_skipped(setup):
   state = setup['state']
   first, stats = step(state, setup['batch'])
   assert float(stats['grad_finite']) == 0.0
-  assert _trees_equal(first.params, state.params) and _trees_equal(first.opt_state,
-                                                                   state.opt_state)
+  assert train_states.trees_equal(first.params, state.params)
+  assert train_states.trees_equal(first.opt_state, state.opt_state)
   second, _ = step(first, setup['batch'])
   assert int(second.skipped_updates) == 2 and int(second.consecutive_skips) == 2
   good, _ = setup['step'](second, setup['batch'])  # a sane learning rate resets the run of skips
   assert int(good.consecutive_skips) == 0 and int(good.skipped_updates) == 2
-  assert all(np.all(np.isfinite(a)) for a in _leaves(good.params))
+  assert all(np.all(np.isfinite(a)) for a in train_states.leaves(good.params))
 
 
 def test_nan_gradient_poisons_params_without_the_check():
@@ -251,14 +223,14 @@ def test_nan_gradient_poisons_params_without_the_check():
   # the smallest graph that still trains (a much faster compile)
   model = models.MipNerfModel(num_levels=1, num_samples=2, use_viewdirs=False, max_deg_point=4,
                               mlp=models.MLP(net_depth=1, net_width=8))
-  batch = _batch(seed=1, n=16)
-  state = _create_state(model, config, batch)
+  batch = train_states.sphere_batch(seed=1, n=16)
+  state = train_states.create_state(model, config, batch)
   step = jax.jit(train_utils.make_train_step(model, config))
   good, stats = step(state, batch)
   assert float(stats['grad_finite']) == 1.0
-  assert all(np.all(np.isfinite(a)) for a in _leaves(good.params))
+  assert all(np.all(np.isfinite(a)) for a in train_states.leaves(good.params))
   bad_batch = _nan_batches(batch)['nan_target']
   poisoned, stats = step(good, bad_batch)
   assert float(stats['grad_finite']) == 0.0
   assert int(poisoned.skipped_updates) == 0
-  assert all(np.all(np.isnan(a)) for a in _leaves(poisoned.params))
+  assert all(np.all(np.isnan(a)) for a in train_states.leaves(poisoned.params))
