@@ -14,6 +14,8 @@ from internal import logging_utils
 from internal.synthetic import scenes
 from internal.synthetic import writers
 
+pytestmark = pytest.mark.slow
+
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 MAX_STEPS = 300
 

@@ -8,6 +8,8 @@ import pytest
 
 from internal import models
 
+pytestmark = pytest.mark.slow
+
 BF16 = jnp.bfloat16
 
 

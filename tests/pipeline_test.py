@@ -11,6 +11,8 @@ from internal import training
 from internal.synthetic import scenes
 from internal.synthetic import writers
 
+pytestmark = pytest.mark.slow
+
 TINY = ['Config.max_steps = 6', 'Config.batch_size = 64', 'Config.print_every = 3',
         'Config.checkpoint_every = 6', 'Config.visualize_every = 0', 'Config.compute_lpips = False',
         'Config.render_chunk_size = 512', 'MipNerfModel.num_samples = 8', 'MLP.net_depth = 2',

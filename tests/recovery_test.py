@@ -16,6 +16,8 @@ from internal import train_clock
 from tests.helpers.checkpoint_files import array_files, flip_a_bit
 from tests.helpers.script_runs import argv, fails
 
+pytestmark = pytest.mark.slow
+
 
 @pytest.fixture
 def damaged(trained, tmp_path):

@@ -11,10 +11,11 @@ from internal.synthetic import scenes
 from internal.synthetic import writers
 from tests.helpers.reproduce_runs import reproduce_main
 
+pytestmark = pytest.mark.slow
+
 BINDINGS = ['Config.num_test_views = 2', 'Config.factor = 1']
 
 
-@pytest.mark.slow
 def test_blender_run_and_resume_after_an_interruption(tmp_path, capsys):
   data, out = str(tmp_path / 'blender'), str(tmp_path / 'runs')
   writers.write_scene(scenes.get_scene('spheres'), os.path.join(data, 'spheres'), 16,

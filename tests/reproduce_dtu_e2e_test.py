@@ -9,8 +9,9 @@ from internal.synthetic import scenes
 from internal.synthetic import writers
 from tests.helpers.reproduce_runs import reproduce_main
 
+pytestmark = pytest.mark.slow
 
-@pytest.mark.slow
+
 def test_dtu_table_on_a_generated_scan(tmp_path, capsys):
   data, out = str(tmp_path / 'dtu'), str(tmp_path / 'runs')
   writers.write_scene(scenes.get_scene('table'), data, 32, fmt='dtu', scan=8)

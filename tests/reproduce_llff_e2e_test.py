@@ -10,8 +10,9 @@ from internal.synthetic import writers
 from scripts import reproduce
 from tests.helpers.reproduce_runs import reproduce_main
 
+pytestmark = pytest.mark.slow
 
-@pytest.mark.slow
+
 def test_llff_run_with_a_gpu_slot_and_status(tmp_path, capsys):
   data, out = str(tmp_path / 'llff'), str(tmp_path / 'runs')
   writers.write_scene(scenes.get_scene('forward'), os.path.join(data, 'forward'), 64, fmt='llff',

@@ -12,10 +12,14 @@ import subprocess
 import sys
 import time
 
+import pytest
+
 from internal import logging_utils
 from internal import run_lock
 from internal import train_clock
 from tests.helpers.script_runs import ROOT, argv
+
+pytestmark = pytest.mark.slow
 
 LONG = ['Config.max_steps = 100000', 'Config.checkpoint_every = 1000000',
         'Config.print_every = 1']
