@@ -50,6 +50,7 @@ def test_append_identity_ablation_changes_the_encoding():
   assert len(experiment.build_model().point_band_ids()) == 99
 
 
+@pytest.mark.slow
 def test_distortion_and_windowed_cosine_ablations_train(tmp_path):
   root = str(tmp_path / 'spheres')
   writers.write_scene(scenes.get_scene('spheres'), root, 16, num_train=100, num_val=1, num_test=2)

@@ -134,6 +134,7 @@ def test_bad_settings_fail_before_anything_is_written(scene, tmp_path, bindings,
   assert not os.path.exists(run_dir)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize('script', [eval_script, render])
 def test_eval_and_render_validate_the_same_settings(script, trained, scene):
   before = snapshot(trained)
@@ -253,6 +254,7 @@ def test_a_degenerate_dtu_projection_names_its_file(dtu_root, tmp_path):
   assert not os.path.exists(run_dir)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize('script', [eval_script, render])
 def test_a_mistyped_checkpoint_folder_is_not_created(script, scene, trained):
   typo = trained + '_typo'
@@ -261,6 +263,7 @@ def test_a_mistyped_checkpoint_folder_is_not_created(script, scene, trained):
   assert not os.path.exists(typo)
 
 
+@pytest.mark.slow
 def test_compare_checks_every_folder_before_rendering(scene, trained):
   before = snapshot(trained)
   typo = trained + '_typo'
@@ -270,6 +273,7 @@ def test_compare_checks_every_folder_before_rendering(scene, trained):
   assert snapshot(trained) == before and not os.path.exists(typo)  # run A was not rendered
 
 
+@pytest.mark.slow
 def test_eval_refuses_a_run_of_other_data(scene, trained, llff_scene, tmp_path):
   before = snapshot(trained)
   message = fails(eval_script, argv(llff_scene, trained, "Config.dataset_loader = 'llff'",
@@ -283,6 +287,7 @@ def test_eval_refuses_a_run_of_other_data(scene, trained, llff_scene, tmp_path):
   assert snapshot(trained) == before
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize('script', [train, eval_script])
 def test_another_model_shape_names_the_setting(script, scene, trained):
   before = snapshot(trained)
@@ -291,6 +296,7 @@ def test_another_model_shape_names_the_setting(script, scene, trained):
   assert snapshot(trained) == before
 
 
+@pytest.mark.slow
 def test_a_second_train_on_a_locked_folder_names_the_holder(scene, trained):
   before = snapshot(trained)
   with run_lock.RunLock(trained):  # Another holder (a second open file description).
@@ -299,6 +305,7 @@ def test_a_second_train_on_a_locked_folder_names_the_holder(scene, trained):
   assert snapshot(trained) == before
 
 
+@pytest.mark.slow
 def test_a_corrupt_clock_file_names_itself(scene, trained, tmp_path):
   run_dir = str(tmp_path / 'run')
   shutil.copytree(trained, run_dir)
@@ -311,6 +318,7 @@ def test_a_corrupt_clock_file_names_itself(scene, trained, tmp_path):
   assert snapshot(run_dir) == before
 
 
+@pytest.mark.slow
 def test_a_finished_run_is_left_alone(scene, trained, capsys):
   before = snapshot(trained)
   train.main(argv(scene, trained))  # max_steps 4: already reached.
@@ -328,6 +336,7 @@ SUBPROCESS_CASES = [
 ]
 
 
+@pytest.mark.slow
 def test_the_scripts_print_one_line_and_exit_1(scene, tmp_path):
   env = dict(os.environ, PYTHONUNBUFFERED='1')
   procs = []

@@ -202,6 +202,7 @@ def test_a_really_full_disk_is_one_line(tmp_path):
     subprocess.run(['umount', '-l', folder], capture_output=True, timeout=20)
 
 
+@pytest.mark.slow
 def test_a_full_disk_during_training_is_one_line_and_the_clock_only_records_commits(
     scene, tmp_path, monkeypatch):
   """train.py on a small tmpfs that fills up after checkpoint 2 (skipped where mounting is not

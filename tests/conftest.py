@@ -31,7 +31,8 @@ def scene(tmp_path_factory):
 
 @pytest.fixture(scope='module')
 def trained(scene, tmp_path_factory):
-  """A 4-step run (checkpoints 2 and 4) of the tiny model on `scene`, by train.py's main."""
+  """A 4-step run (checkpoints 2 and 4) of the tiny model on `scene`, by train.py's main (it
+  trains: the tests that use it are marked slow)."""
   run_dir = str(tmp_path_factory.mktemp('run'))
   train.main(script_runs.argv(scene, run_dir))
   assert sorted(os.listdir(os.path.join(run_dir, 'checkpoints'))) == ['2', '4']

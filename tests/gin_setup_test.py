@@ -96,6 +96,7 @@ def test_include_cycle_terminates(tmp_path):
   gin_setup.check_includes([str(a)], [])
 
 
+@pytest.mark.slow
 def test_train_script_prints_no_lookup_errors_and_one_line_for_a_missing_include(tmp_path):
   bad = tmp_path / 'bad.gin'
   bad.write_text("include 'dtu.gin'\ninclude 'nope.gin'\n")
@@ -124,6 +125,7 @@ def test_registry_lists_every_module_with_configurables():
   assert found == set(gin_registry.CONFIGURABLE_MODULES) | {'internal.configs'}
 
 
+@pytest.mark.slow
 def test_configs_imports_no_model_module_until_it_parses():
   code = ('import sys\nfrom internal import configs\n'
           'print(sorted(set(sys.modules) & {"internal.models", "internal.nerf_model", '

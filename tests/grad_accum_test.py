@@ -2,6 +2,7 @@
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
 from benchmarks.common import random_batch
 from internal import configs
@@ -22,6 +23,7 @@ def setup(micro, rays=64, samples=8):
   return config, model, batch, state
 
 
+@pytest.mark.slow
 def test_accumulated_gradient_is_the_mean_of_the_slices_gradients():
   """Reference: jax.grad of the same loss on each strided slice with its folded key, averaged."""
   micro = 4
@@ -45,6 +47,7 @@ def test_accumulated_gradient_is_the_mean_of_the_slices_gradients():
   np.testing.assert_allclose(stats['grad_norm_raw'], float(train_utils._tree_norm(mean)), rtol=1e-5)
 
 
+@pytest.mark.slow
 def test_accumulation_lowers_peak_memory():
   temps = []
   for micro in (1, 4):

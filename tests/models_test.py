@@ -120,6 +120,7 @@ def _np_forward(params, rays, point_mask, view_mask, max_deg_point=16, skip_laye
   return outs
 
 
+@pytest.mark.slow
 def test_output_shapes_two_levels(tiny):
   outs = tiny['apply'](tiny['params'], tiny['rays'], *tiny['masks'])
   assert len(outs) == 2
@@ -184,6 +185,7 @@ def test_skip_concat_shapes():
     assert p['density_layer']['kernel'].shape[0] == (32 + 99 if last_widened else 32)
 
 
+@pytest.mark.slow
 def test_trunk_matches_numpy_with_skip():
   """The trunk alone on random inputs: the concatenation order [h, inputs] matters."""
   model = _model(net_depth=4, skip_layer=2)
@@ -223,6 +225,7 @@ def test_rgb_within_padded_range(tiny):
   assert rgb.min() > -RGB_PAD and rgb.max() < 1 + RGB_PAD
 
 
+@pytest.mark.slow
 def test_normals_match_finite_differences_of_density(tiny):
   # He-uniform kernels: Glorot's smaller weights leave some samples with a density gradient so
   # small that float32 rounding turns its direction by ~1e-3 (measured 6e-4), which says nothing
@@ -261,6 +264,7 @@ def test_normals_match_finite_differences_of_density(tiny):
     np.testing.assert_allclose(got, composite, atol=2e-5)  # measured 1e-6
 
 
+@pytest.mark.slow
 def test_bfloat16_matmuls_run_and_are_close_to_float32(tiny):
   model16 = _model(matmul_dtype='bfloat16')
   outs16 = jax.jit(lambda p: model16.apply({'params': p}, jax.random.key(2), tiny['rays'], False,
@@ -289,6 +293,7 @@ def test_band_ids_of_the_model():
   np.testing.assert_array_equal(v_ids, ref.layout_band_ids(3, 4, True, 'sin_then_cos'))
 
 
+@pytest.mark.slow
 def test_remat_gives_the_same_outputs_and_gradients():
   """Rematerialization changes memory and time, never the math or the parameter tree."""
   import jax

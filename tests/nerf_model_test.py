@@ -64,6 +64,7 @@ def _norm(tree):
   return float(np.sqrt(sum(np.sum(np.square(x)) for x in jax.tree_util.tree_leaves(tree))))
 
 
+@pytest.mark.slow
 def test_coarse_and_fine_mlps_have_separate_parameters(setup):
   params = setup['params']
   assert set(params) == {'coarse_net', 'fine_net'}
@@ -74,6 +75,7 @@ def test_coarse_and_fine_mlps_have_separate_parameters(setup):
       assert not np.allclose(a, b)
 
 
+@pytest.mark.slow
 def test_gradients_flow_to_both_mlps_and_only_from_their_own_level(setup):
   coarse_loss, fine_loss, total = setup['grads']
   # The coarse loss trains only the coarse MLP; the fine loss only the fine MLP (no gradient
@@ -83,6 +85,7 @@ def test_gradients_flow_to_both_mlps_and_only_from_their_own_level(setup):
   assert _norm(total['coarse_net']) > 0 and _norm(total['fine_net']) > 0
 
 
+@pytest.mark.slow
 def test_fine_level_renders_the_sorted_union_of_coarse_and_importance_samples(setup):
   coarse, fine = setup['outputs']
   z_coarse, z_fine = coarse['t_vals'][..., :-1], fine['t_vals'][..., :-1]
@@ -95,6 +98,7 @@ def test_fine_level_renders_the_sorted_union_of_coarse_and_importance_samples(se
   np.testing.assert_allclose(fine['t_vals'][..., -1], 6.0)
 
 
+@pytest.mark.slow
 def test_outputs_have_mipnerf_keys_and_shapes(setup):
   keys = {'rgb', 'acc', 'distance', 'distance_median', 'weights', 't_vals', 'density',
           'sample_rgb', 'normals'}
@@ -119,6 +123,7 @@ def _raw2outputs(raw_density, rgb, z, directions, white_background):
   return color, acc, (weights * z).sum(-1), weights
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize('white_background', [True, False])
 def test_compositing_matches_nerf(white_background):
   rng = np.random.default_rng(0)
@@ -143,6 +148,7 @@ def test_compositing_matches_nerf(white_background):
   np.testing.assert_allclose(out['distance'][~full], z[~full, 0], rtol=1e-6)  # empty: near
 
 
+@pytest.mark.slow
 def test_point_encoding_is_nerf_band_by_band_with_the_raw_input():
   model = nerf_model.NerfModel()
   ids = model.point_band_ids()
@@ -212,6 +218,7 @@ def blender_scene(tmp_path_factory):
   return out
 
 
+@pytest.mark.slow
 def test_blender_8_nerf_trains_and_stops_at_its_time_budget(blender_scene, tmp_path, monkeypatch):
   """A fake clock that advances 1 s per reading: the clock starts after step 1, so a 3.5 s
   budget stops training after step 5 (4 readings later), with a checkpoint there."""
@@ -233,6 +240,7 @@ def test_blender_8_nerf_trains_and_stops_at_its_time_budget(blender_scene, tmp_p
   assert all(v == 1.0 for v in log['point_mask_mean'].values())
 
 
+@pytest.mark.slow
 def test_blender_8_freenerf_nerf_trains(blender_scene, tmp_path):
   state, config, log = tiny_runs.train_tiny(['blender_8_freenerf_nerf'], [
       f"Config.data_dir = '{blender_scene}'", f"Config.checkpoint_dir = '{tmp_path}/run'",

@@ -41,6 +41,7 @@ def test_signatures_group_equal_work(plan):
   assert sig['blender_8_nerf'] != sig['blender_8_mipnerf']
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize('kwargs', [{}, dict(net_depth=4, net_width=32, skip_layer=2,
                                              net_width_condition=16)])
 def test_macs_equal_the_mlps_kernel_sizes(kwargs):
@@ -54,6 +55,7 @@ def test_macs_equal_the_mlps_kernel_sizes(kwargs):
   assert common.mlp_macs_per_sample(mlp, point_dims, view_dims) == sum(kernels)
 
 
+@pytest.mark.slow
 def test_a_shrunken_regnerf_step_is_measured():
   row = paper_costs.measure('llff_3_regnerf', 1, ['Config.batch_size = 32',
                                                   'MipNerfModel.num_samples = 4',

@@ -28,6 +28,7 @@ def runs(tmp_path_factory):
   return np.load(out / 'compare.npz'), np.load(out / 'restored.npz')
 
 
+@pytest.mark.slow
 def test_four_devices_match_one_device(runs):
   compare, _ = runs
   assert int(compare['num_devices']) == 4
@@ -42,6 +43,7 @@ def test_four_devices_match_one_device(runs):
   assert compare['single_losses'][-1] != compare['single_losses'][0]
 
 
+@pytest.mark.slow
 def test_checkpoint_of_a_four_device_run_restores_on_one_device(runs):
   compare, restored = runs
   assert int(restored['num_devices']) == 1 and int(restored['step']) == 4
@@ -74,6 +76,7 @@ def script(name, scene, run_dir, *extra):
           os.path.join(ROOT, 'configs', 'demo.gin'), '--gin_bindings'] + bindings
 
 
+@pytest.mark.slow
 def test_train_and_eval_scripts_on_four_devices(tmp_path):
   from internal.synthetic import scenes
   from internal.synthetic import writers

@@ -73,6 +73,7 @@ def test_depth_tv_hand_computed_small_patch():
     losses.depth_tv_map(depth, None, 'l3')
 
 
+@pytest.mark.slow
 def test_depth_tv_of_the_train_step_weights_by_stop_gradient_opacity():
   """The step's TV (train_utils._depth_tv) weights each pixel by sg(acc of pixel 00): the
   opacity gets no gradient, the depth does; the fine level gets the annealed weight, the coarse
@@ -175,6 +176,7 @@ def regnerf_step():
   return config, step, state, batch, pool
 
 
+@pytest.mark.slow
 def test_train_step_renders_patches_and_logs_the_losses(regnerf_step):
   config, step, state, batch, pool = regnerf_step
   fractions = []
@@ -195,6 +197,7 @@ def test_train_step_renders_patches_and_logs_the_losses(regnerf_step):
   assert step._cache_size() == 1
 
 
+@pytest.mark.slow
 def test_depth_smoothness_alone_moves_the_parameters(regnerf_step):
   """The patch loss's gradient reaches the model: with zero colour error the update is nonzero
   only through the depth term."""
@@ -205,6 +208,7 @@ def test_depth_smoothness_alone_moves_the_parameters(regnerf_step):
   assert not train_states.trees_equal(new_state.params, state.params)
 
 
+@pytest.mark.slow
 def test_patches_need_a_camera_and_a_pool(regnerf_step):
   config, _, state, batch, _ = regnerf_step
   model = models.MipNerfModel(num_samples=4)
@@ -230,6 +234,7 @@ def _check_regnerf_run(state, log, depth_tv_on=True):
   assert log['near_far_fraction'] == {s: 0.5 + 0.5 * s / 8 for s in range(1, 7)}
 
 
+@pytest.mark.slow
 def test_dtu_3_regnerf_trains(tmp_path):
   root = str(tmp_path / 'dtu')
   writers.write_scene(scenes.get_scene('table'), root, 32, fmt='dtu', scan=8)
@@ -240,6 +245,7 @@ def test_dtu_3_regnerf_trains(tmp_path):
   _check_regnerf_run(state, log)
 
 
+@pytest.mark.slow
 def test_llff_3_regnerf_trains(tmp_path):
   root = str(tmp_path / 'llff')
   writers.write_scene(scenes.get_scene('forward'), root, 128, fmt='llff', factors=(8,))

@@ -61,6 +61,7 @@ def decoded(path):
   return iio.imread(path, index=None, plugin='FFMPEG')
 
 
+@pytest.mark.slow
 def test_orbit_preview_with_normals(run):
   scene, run_dir = run
   rate = render.main(flags(scene, run_dir, '--num_frames', '4', '--factor', '2', '--normals'))
@@ -75,6 +76,7 @@ def test_orbit_preview_with_normals(run):
   assert 5.0 < elevation < 85.0
 
 
+@pytest.mark.slow
 def test_test_views_and_a_poses_file(run, tmp_path):
   scene, run_dir = run
   render.main(flags(scene, run_dir, '--path', 'test'))
@@ -88,6 +90,7 @@ def test_test_views_and_a_poses_file(run, tmp_path):
   assert decoded(os.path.join(folder, 'depth.mp4')).shape == (3, 4, 4, 3)
 
 
+@pytest.mark.slow
 def test_bad_flags_exit_with_one_line(run, tmp_path):
   scene, run_dir = run
   np.save(tmp_path / 'flat.npy', np.zeros((4, 4)))
@@ -99,6 +102,7 @@ def test_bad_flags_exit_with_one_line(run, tmp_path):
     render.main(flags(scene, run_dir, '--compare_checkpoint_dirs', run_dir, run_dir))
 
 
+@pytest.mark.slow
 def test_compare_reads_each_runs_config(run, tmp_path):
   """Ground truth | run A | run B, where run A's config.gin narrows its frequency mask."""
   scene, run_dir = run
@@ -120,6 +124,7 @@ def test_compare_reads_each_runs_config(run, tmp_path):
   assert np.abs(rgb[:, 16:32] - rgb[:, 32:]).mean() > 1.0  # The two runs' configs differ.
 
 
+@pytest.mark.slow
 def test_unencodable_video_keeps_the_pngs(run):
   scene, run_dir = run
   env = dict(os.environ, IMAGEIO_FFMPEG_EXE='/nonexistent/ffmpeg')

@@ -207,6 +207,7 @@ def test_a_live_subprocess_keeps_a_run_running(tmp_path):
   assert run_status.read_state(run_dir).status == 'waiting'
 
 
+@pytest.mark.slow
 def test_sigterm_stops_the_runner_and_its_train_process(tmp_path):
   """SIGTERM to the runner terminates train.py too and leaves the run waiting (not failed)."""
   import signal

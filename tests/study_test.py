@@ -22,6 +22,7 @@ def quick_study(tmp_path_factory):
   return out, rows
 
 
+@pytest.mark.slow
 def test_every_run_is_scored_at_its_training_times(quick_study):
   out, rows = quick_study
   with open(os.path.join(out, 'points.csv')) as f:
@@ -54,6 +55,7 @@ def test_every_run_is_scored_at_its_training_times(quick_study):
   assert mean['render_seconds'] > 0 and mean['compile_seconds'] > 0
 
 
+@pytest.mark.slow
 def test_the_report_is_written(quick_study):
   out, _ = quick_study
   report = os.path.join(out, 'report')
@@ -63,6 +65,7 @@ def test_the_report_is_written(quick_study):
   assert '## Baselines' in results and '| dtu | 3 | mip-NeRF |' in results
 
 
+@pytest.mark.slow
 def test_a_finished_study_is_not_trained_again(quick_study, monkeypatch):
   out, rows = quick_study
   def fail(config):
@@ -73,6 +76,7 @@ def test_a_finished_study_is_not_trained_again(quick_study, monkeypatch):
   assert progress['runs_done'] == progress['runs_total'] == len(plan.quick_grid())
 
 
+@pytest.mark.slow
 def test_the_baselines_part_reuses_finished_runs_and_keeps_every_row(quick_study, monkeypatch,
                                                                       capsys):
   """--only baselines trains nothing that has finished, prints the baselines table with object

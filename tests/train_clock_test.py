@@ -72,6 +72,7 @@ def test_a_corrupt_clock_file_names_itself(tmp_path):
     train_clock.read_records(str(tmp_path))
 
 
+@pytest.mark.slow
 def test_training_writes_a_record_per_checkpoint_and_a_resume_keeps_counting(tmp_path):
   from internal.synthetic import scenes, writers
   data = str(tmp_path / 'data')

@@ -39,12 +39,14 @@ def setup():
   return dict(config=config, model=model, batch=batch, state=state, step=step)
 
 
+@pytest.mark.slow
 def test_fresh_state(setup):
   state = setup['state']
   assert int(state.step) == 0 and int(state.skipped_updates) == 0
   assert all(np.all(np.isfinite(a)) for a in train_states.leaves(state.params))
 
 
+@pytest.mark.slow
 def test_loss_falls_on_a_tiny_problem(setup):
   state, step, batch = setup['state'], setup['step'], setup['batch']
   losses = []
@@ -59,6 +61,7 @@ def test_loss_falls_on_a_tiny_problem(setup):
   assert float(stats['psnr_level1']) == pytest.approx(-10 * np.log10(mse), rel=1e-5)
 
 
+@pytest.mark.slow
 def test_first_update_uses_the_schedule_at_step_1(setup):
   config, state, step, batch = setup['config'], setup['state'], setup['step'], setup['batch']
   new_state, stats = step(state, batch)
@@ -86,6 +89,7 @@ def test_first_update_uses_the_schedule_at_step_1(setup):
   assert int(newer.step) == 2
 
 
+@pytest.mark.slow
 def test_clipping_stats_of_a_real_step(setup):
   config = setup['config']
   _, stats = setup['step'](setup['state'], setup['batch'])
@@ -182,6 +186,7 @@ def _nan_batches(batch):
                            rgb=batch.rgb)}
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize('kind', ['nan_target', 'nan_ray'])
 def test_nan_gradient_is_skipped(setup, kind):
   state, step = setup['state'], setup['step']
@@ -200,6 +205,7 @@ def test_nan_gradient_is_skipped(setup, kind):
   assert all(np.all(np.isfinite(a)) for a in train_states.leaves(after.params))
 
 
+@pytest.mark.slow
 def test_an_update_that_overflows_is_skipped(setup):
   """A finite gradient with a learning rate of 1e39 makes the new parameters inf: the guard
   checks the updated state too, and counts consecutive skips."""
@@ -217,6 +223,7 @@ def test_an_update_that_overflows_is_skipped(setup):
   assert all(np.all(np.isfinite(a)) for a in train_states.leaves(good.params))
 
 
+@pytest.mark.slow
 def test_nan_gradient_poisons_params_without_the_check():
   """skip_nonfinite_updates=False is the release: one NaN makes every parameter NaN."""
   config = _config(skip_nonfinite_updates=False)

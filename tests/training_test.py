@@ -82,12 +82,14 @@ def signal_after_defer(monkeypatch):
   monkeypatch.setattr(stop_signals.StopSignals, 'defer', defer_then_signal)
 
 
+@pytest.mark.slow
 def test_a_finished_run_closes_its_writers(scene, tmp_path, closed):
   state = training.train(tiny_config(scene, tmp_path / 'run'))
   assert int(state.step) == 4
   assert sorted(closed) == ['bar', 'checkpointer', 'logger']
 
 
+@pytest.mark.slow
 def test_a_run_that_fails_mid_run_closes_its_writers(scene, tmp_path, closed, monkeypatch):
   fail_at_step(monkeypatch, 3)
   with pytest.raises(RuntimeError, match='failed at step 3') as info:
@@ -97,6 +99,7 @@ def test_a_run_that_fails_mid_run_closes_its_writers(scene, tmp_path, closed, mo
   assert sorted(os.listdir(tmp_path / 'run' / 'checkpoints')) == ['2']
 
 
+@pytest.mark.slow
 def test_a_stopped_run_checkpoints_and_closes_its_writers(scene, tmp_path, closed, monkeypatch):
   signal_after_defer(monkeypatch)
   with pytest.raises(errors.Interrupted, match='SIGTERM at step 1') as info:
