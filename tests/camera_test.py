@@ -211,6 +211,7 @@ AXIS_DIRECTIONS = np.array([[0.0, 0.0, -1.0], [0.0, 0.0, 1.0], [1.0, 0.0, 0.0], 
                             [-0.7, 0.4, 2e-7], [0.5, -0.5, -1e-3]])
 
 
+@pytest.mark.slow
 def test_unit_and_directions_agree_between_numpy_and_jax():
   _agree(camera.unit(jnp.asarray(AXIS_DIRECTIONS), jnp), camera.unit(AXIS_DIRECTIONS))
   h, w = 5, 7
@@ -222,6 +223,7 @@ def test_unit_and_directions_agree_between_numpy_and_jax():
   _agree(camera.intrinsic_directions(k, rows, cols, jnp), camera.pixel_directions_k(k, h, w))
 
 
+@pytest.mark.slow
 def test_shift_origins_and_ndc_agree_between_numpy_and_jax():
   rng = np.random.default_rng(1)
   origins = rng.normal(size=AXIS_DIRECTIONS.shape) * [0.3, 0.3, 0.1]
@@ -238,6 +240,7 @@ def test_shift_origins_and_ndc_agree_between_numpy_and_jax():
     _agree(j_value, value)
 
 
+@pytest.mark.slow
 def test_neighbour_gaps_agree_between_numpy_and_jax():
   rng = np.random.default_rng(2)
   values = rng.normal(size=(4, 6, 3))

@@ -60,6 +60,7 @@ def test_converted_poses_and_bounds_match_the_generator(scene, model_dir):
   assert conversion.warnings == []
 
 
+@pytest.mark.slow
 def test_text_and_binary_models_read_the_same(scene):
   root, _ = scene
   text = colmap.read_model(os.path.join(root, 'sparse', '0'))
@@ -133,6 +134,7 @@ def test_image_without_points_and_distortion(scene, tmp_path):
     colmap_llff.convert(colmap.read_model(folder))
 
 
+@pytest.mark.slow
 def test_script_writes_a_file_the_llff_loader_reads(scene, tmp_path, capsys):
   root, _ = scene
   out = str(tmp_path / 'mine')

@@ -52,6 +52,7 @@ def sample_class(tmp_path):
   del sys.modules['config_docs_sample']
 
 
+@pytest.mark.slow
 def test_docs_file_is_up_to_date():
   with open(config_docs.DOC_PATH) as f:
     current = f.read()
@@ -76,6 +77,7 @@ def test_class_section_escapes_pipes_and_marks_missing_meanings(sample_class):
   assert 'Sample settings.' in text and 'More text' not in text
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize('name,module', config_docs.CLASSES)
 def test_every_dataclass_field_is_documented(name, module):
   cls = getattr(sys.modules[module], name)
@@ -123,6 +125,7 @@ def test_list_configs_names_every_paper_config():
                           'steps']
 
 
+@pytest.mark.slow
 def test_script_check_write_and_list(tmp_path, capsys):
   path = str(tmp_path / 'configs.md')
   assert script.main(['--check', '--path', path]) == 1  # missing

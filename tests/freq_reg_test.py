@@ -141,6 +141,7 @@ def test_fixed_mode_keeps_the_lowest_fraction_at_every_step(ratio, size, num_ban
   assert int(got[0].sum()) == int(size * ratio)
 
 
+@pytest.mark.slow
 def test_masks_do_not_retrace_for_a_new_step():
   traces = []
   ids = _ids(16)
@@ -212,6 +213,7 @@ def test_bad_mode_and_fixed_ratio_errors():
     freq_reg.encoding_mask(1, T, ids, 'fixed', fixed_ratio=1.2)
 
 
+@pytest.mark.slow
 def test_mask_is_float32_of_encoding_size():
   for num_bands, size in ((16, 99), (4, 27)):
     ids = encoding.band_ids(3, 0, num_bands, True, 'sin_then_cos')
@@ -315,6 +317,7 @@ def _release_front_exact(steps, end_step, size):
   return whole, remainder, denominator
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize('size,end_step', [(99, 65918), (27, 65918), (99, 39550), (99, 104651)])
 def test_release_jax_every_step_of_long_schedules_within_a_float32_ulp(size, end_step):
   """Every step 0 .. T of the paper configs' long schedules against exact integers: each entry is

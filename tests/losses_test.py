@@ -150,6 +150,7 @@ def test_distortion_loss_is_the_double_integral_of_the_step_function():
   assert abs(got - estimate) < 4 * stderr, (got, estimate, stderr)
 
 
+@pytest.mark.slow
 def test_distortion_loss_special_cases_and_gradient():
   # all weight in one interval of width d: only the intra term, w^2 d / 3
   t = np.float32([[0.0, 0.2, 0.5, 1.0]])

@@ -39,6 +39,7 @@ def image():
   return textured_image()
 
 
+@pytest.mark.slow
 def test_identical_images_score_zero(image):
   assert lpips.lpips(image, image) == pytest.approx(0.0, abs=1e-7)
 
@@ -48,6 +49,7 @@ def test_symmetric(image):
   assert lpips.lpips(image, other) == pytest.approx(lpips.lpips(other, image), rel=1e-5)
 
 
+@pytest.mark.slow
 def test_increases_with_blur_strength(image):
   sigmas = (0.5, 1.0, 2.0, 4.0)
   blurred = np.stack([blur(image, s) for s in sigmas])
@@ -160,6 +162,7 @@ def _numpy_lpips(x0, x1, weights):
   return total
 
 
+@pytest.mark.slow
 def test_matches_an_independent_numpy_forward_pass():
   """21x19 (odd sides: pooling floors; relu5_3 is 1x1) checks padding, pooling and weighting."""
   a = textured_image(24, seed=2)[:21, :19]

@@ -96,6 +96,7 @@ def test_safe_divide_values_and_fallback():
   assert np.asarray(math_utils.safe_divide(jnp.float32(1.0), jnp.float32(0.0))) == 0.0
 
 
+@pytest.mark.slow
 def test_safe_divide_gradients_finite_at_zero_and_correct_elsewhere():
   def f(n, d):
     return math_utils.safe_divide(n, d, fallback=3.0)

@@ -33,6 +33,7 @@ def _axis_miss(c2w, point):
   return np.linalg.norm(np.cross(rel, forward), axis=-1)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize('kind', KINDS)
 def test_patch_rays_equal_the_image_rays_of_their_pixels(kind):
   """Every patch is the P x P pixel block (rows0 + a, cols0 + b) of the image that

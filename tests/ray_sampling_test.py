@@ -116,6 +116,7 @@ def test_lift_gaussian_closed_form_for_non_unit_directions(direction):
                              rtol=1e-5, atol=1e-12 * np.abs(full).max())
 
 
+@pytest.mark.slow
 def test_cast_rays_cone_by_monte_carlo_for_a_non_unit_direction():
   """World-space moments of points uniform in the cone segment around a non-unit direction."""
   origin = np.float32([0.5, -1.0, 2.0])
@@ -212,6 +213,7 @@ def test_stratified_t_vals_randomized_strata(lindisp, single_jitter):
   assert abs(fracs.var() - 1 / 12) < 0.01
 
 
+@pytest.mark.slow
 def test_stratified_t_vals_near_equals_far():
   near = np.float32([[2.0], [0.5]])
   for lindisp in (False, True):
@@ -248,6 +250,7 @@ def test_sample_pdf_matches_brute_force_inverse_cdf_random_weights():
     assert not np.any(inside & (weights[r][idx] == 0)), r
 
 
+@pytest.mark.slow
 def test_sample_pdf_all_zero_histograms_sample_uniformly():
   rng = np.random.default_rng(7)
   bins = _edges_and_weights(rng, 4, 16)
@@ -322,6 +325,7 @@ def test_blur_weights_closed_form():
   np.testing.assert_allclose(np.asarray(_blur(w, 0.0))[1], [0, 0, 0, .5, 1, .5, 0, 0, 0])
 
 
+@pytest.mark.slow
 def test_resample_t_vals_sorted_within_range_and_stop_gradient():
   rng = np.random.default_rng(11)
   t_vals = jnp.asarray(np.sort(rng.uniform(2, 6, (8, 17)), axis=-1).astype(np.float32))
@@ -349,6 +353,7 @@ def _identity_histogram(rows):
   return np.tile(np.array([[0.0, 1.0]], np.float32), (rows, 1)), np.ones((rows, 1), np.float32)
 
 
+@pytest.mark.slow
 def test_sample_pdf_u_values_are_the_releases():
   """The u grid ends at 1 - 2^-23 and each stratum's offset is uniform(key, maxval = 1/n - 2^-23),
   exactly the release's mapping (a shared 1e-5 once moved both by up to 1e-5)."""

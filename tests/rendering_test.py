@@ -108,6 +108,7 @@ def test_opaque_first_sample_depth_and_colour():
   np.testing.assert_allclose(np.asarray(out['acc']), 1.0, atol=1e-6)
 
 
+@pytest.mark.slow
 def test_weighted_percentiles_interpolate_the_weight_cdf_as_the_release():
   t_mids = np.float32([[1, 2, 3, 4]] * 4)
   weights = np.float32([[0.1, 0.2, 0.3, 0.4],  # cdf .1 .3 .6 1: 0.5 -> 2 + (0.2 / 0.3)
@@ -130,6 +131,7 @@ def test_weighted_percentiles_interpolate_the_weight_cdf_as_the_release():
   assert got[0, 2] == mids[0, -2]
 
 
+@pytest.mark.slow
 def test_composite_percentiles_and_normals_on_white_as_the_release():
   rgb, density, t_vals, directions = _problem(10, zero_ray=True)
   weights = rendering.compute_alpha_weights(density, t_vals, directions)[0]
@@ -182,6 +184,7 @@ def test_gradients_match_finite_differences_of_the_float64_reference(white_backg
   np.testing.assert_allclose(analytic, fd, rtol=1e-6, atol=1e-8)
 
 
+@pytest.mark.slow
 def test_near_weight_sums_the_samples_whose_midpoint_is_in_the_near_span():
   # Ray 0: edges 0..1 in 4 intervals (midpoints .125 .375 .625 .875); span 0.3 of [0, 1] keeps
   # the first sample only. Ray 1: [2, 6], span 0.5 -> edge 4 keeps midpoints 2.5 and 3.5.

@@ -143,6 +143,7 @@ def _density_problem():
   return rgb, density, t_vals, directions
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize('white_background', [False, True])
 def test_densities_0_and_1e6(white_background):
   rgb, density, t_vals, directions = _density_problem()
@@ -166,6 +167,7 @@ def test_densities_0_and_1e6(white_background):
          ref.max_rel_err(g_density, g_ref, floor=1e-6 * scale), 1e-4)
 
 
+@pytest.mark.slow
 def test_weight_histograms_all_zero_and_single_spike():
   rng = np.random.default_rng(3)
   bins = np.sort(rng.uniform(2, 6, (4, 17)), axis=-1).astype(np.float32)
@@ -204,6 +206,7 @@ def test_weight_histograms_all_zero_and_single_spike():
   assert np.array_equal(np.asarray(out['rgb']), np.ones((4, 3), np.float32))
 
 
+@pytest.mark.slow
 def test_near_equals_far():
   near = np.float32([[2.0], [0.5], [3.5]])
   origins = np.float32([[0.0, 0.0, 0.0], [1.0, -2.0, 0.5], [0.0, 0.0, 0.0]])
@@ -243,6 +246,7 @@ def test_near_equals_far():
          0.0)
 
 
+@pytest.mark.slow
 def test_ray_directions_zero_components_and_non_unit_length():
   directions = np.float32([[0, 0, 1], [0, 0, -3], [2, 0, 0], [0, 1e-3, 0], [0, 0, 1e-6],
                            [40, 30, 0], [1, 1e-4, 0], [0.5, -0.5, 0.7], [1e3, 0, 1e3]])

@@ -86,6 +86,7 @@ def report(tmp_path_factory):
   return root / 'out', heads
 
 
+@pytest.mark.slow
 def test_pngs_are_small_valid_images(report):
   out, _ = report
   expected = {'quality_vs_time.png', 'knob_samples.png', 'knob_precision.png',
@@ -246,6 +247,7 @@ def test_missing_column_is_an_error():
                             'method': 'freenerf', 'checkpoint': '0', 'train_seconds': '1'})
 
 
+@pytest.mark.slow
 def test_a_quick_mode_base_is_inferred_from_the_csv(tmp_path):
   """Quick mode's base has small knobs: sentences and labels compare with that base, not 64."""
   quick = dict(num_samples=4, batch_size=64, net_width=8)
@@ -269,6 +271,7 @@ def test_a_quick_mode_base_is_inferred_from_the_csv(tmp_path):
   assert "Skipped: no 3-view FreeNeRF rows of part 'batch'." not in results  # Base only.
 
 
+@pytest.mark.slow
 def test_the_occ_range_table_sets_scaled_m_beside_the_configs_m(tmp_path):
   rows = run_rows('d_base', 'views;occ', 'dtu', 14.0, depth=0.6)
   rows += run_rows('d_no_occ', 'occ', 'dtu', 14.5, depth=0.3, occ_reg_mult=0)

@@ -48,6 +48,7 @@ def test_fixed_range_ignores_transparent_pixels_and_falls_back():
   assert lo < 5.0 < hi
 
 
+@pytest.mark.slow
 def test_depth_colours_are_fixed_across_frames(tmp_path):
   """The same depth has the same colour in frames whose own depth ranges differ."""
   writer = video.FrameWriter(str(tmp_path), 'depth', near=2.0, far=6.0, percentiles=(0, 100))
@@ -64,6 +65,7 @@ def test_depth_colours_are_fixed_across_frames(tmp_path):
   np.testing.assert_array_equal(normals[0, 0], [128, 128, 255])
 
 
+@pytest.mark.slow
 def test_disparity_range_and_matte(tmp_path):
   writer = video.FrameWriter(str(tmp_path), 'disparity', near=1.0, far=10.0, background=0.0)
   writer.add(frame(4, 4, 2.0, acc=0.0))  # Fully transparent: range falls back to near/far.
@@ -72,6 +74,7 @@ def test_disparity_range_and_matte(tmp_path):
   np.testing.assert_array_equal(iio.imread(tmp_path / 'disparity' / '0000.png'), 0)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize('h, w', [(16, 24), (9, 13)])
 def test_mp4_decodes_to_every_frame(tmp_path, h, w):
   writer = video.FrameWriter(str(tmp_path), fps=10)
@@ -102,11 +105,13 @@ def run_failing(tmp_path, monkeypatch, exe):
   return message
 
 
+@pytest.mark.slow
 def test_missing_ffmpeg_keeps_the_pngs(tmp_path, monkeypatch):
   message = run_failing(tmp_path, monkeypatch, str(tmp_path / 'no_such_ffmpeg'))
   assert 'no_such_ffmpeg' in message and 'rgb.mp4' in message
 
 
+@pytest.mark.slow
 def test_failing_ffmpeg_reports_its_last_words(tmp_path, monkeypatch, capfd):
   script = tmp_path / 'ffmpeg'
   script.write_text('#!/bin/sh\necho "Unknown encoder libx264" >&2\nexit 1\n')
