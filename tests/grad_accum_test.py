@@ -11,6 +11,8 @@ from internal import losses
 from internal import models
 from internal import train_utils
 
+pytestmark = pytest.mark.slow
+
 
 def setup(micro, rays=64, samples=8):
   config = configs.load_config([], ['Config.max_steps = 100', 'Config.lr_delay_steps = 0',
@@ -23,7 +25,6 @@ def setup(micro, rays=64, samples=8):
   return config, model, batch, state
 
 
-@pytest.mark.slow
 def test_accumulated_gradient_is_the_mean_of_the_slices_gradients():
   """Reference: jax.grad of the same loss on each strided slice with its folded key, averaged."""
   micro = 4
@@ -47,7 +48,6 @@ def test_accumulated_gradient_is_the_mean_of_the_slices_gradients():
   np.testing.assert_allclose(stats['grad_norm_raw'], float(train_utils._tree_norm(mean)), rtol=1e-5)
 
 
-@pytest.mark.slow
 def test_accumulation_lowers_peak_memory():
   temps = []
   for micro in (1, 4):
