@@ -4,7 +4,8 @@ Every case must end with exit status 1 and one `error: ...` line naming the sett
 must leave the run folder as it was (a fresh run's folder is not even created). Most cases fail
 before JAX compiles anything, so they call the scripts' `main(argv)` in this process (the same
 code path as the command line, which only adds the interpreter's printing of the SystemExit
-message); a handful run as real subprocesses to check the whole stderr.
+message); a handful run as real subprocesses to check the whole stderr. The Blender scene
+`scene` and the 4-step run `trained` are fixtures of conftest.py.
 """
 import hashlib
 import json
@@ -22,30 +23,7 @@ import train
 from internal import run_lock
 from internal.synthetic import scenes
 from internal.synthetic import writers
-
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-DEMO = os.path.join(ROOT, 'configs', 'demo.gin')
-TINY = ['Config.synthetic_scene = None', 'Config.num_train_views = None',
-        'Config.num_test_views = 2', 'Config.max_steps = 4', 'Config.batch_size = 32',
-        'Config.checkpoint_every = 2', 'Config.print_every = 1', 'Config.visualize_every = 0',
-        'Config.compute_lpips = False', 'Config.render_chunk_size = 64',
-        'MipNerfModel.num_samples = 8', 'MLP.net_depth = 2', 'MLP.net_width = 16',
-        'MLP.net_width_condition = 8', 'MLP.skip_layer = 2']
-
-
-def argv(data_dir, run_dir, *bindings, gin_configs=(DEMO,), extra=()):
-  return (['--gin_configs', *gin_configs, '--gin_bindings', f"Config.data_dir = '{data_dir}'",
-           f"Config.checkpoint_dir = '{run_dir}'", *TINY, *bindings] + list(extra))
-
-
-def fails(script, args):
-  """The one-line message of a script's failure (asserting status 1 and one line)."""
-  with pytest.raises(SystemExit) as info:
-    script.main(args)
-  message = info.value.code
-  assert isinstance(message, str), f'exit status {message!r}, not an error message'
-  assert message.startswith('error: ') and '\n' not in message, message
-  return message
+from tests.helpers.script_runs import DEMO, ROOT, argv, fails
 
 
 def snapshot(folder):
@@ -62,13 +40,6 @@ def snapshot(folder):
 
 
 @pytest.fixture(scope='module')
-def scene(tmp_path_factory):
-  folder = str(tmp_path_factory.mktemp('blender'))
-  writers.write_scene(scenes.get_scene('spheres'), folder, 16, num_train=4, num_val=1, num_test=2)
-  return folder
-
-
-@pytest.fixture(scope='module')
 def llff_scene(tmp_path_factory):
   folder = str(tmp_path_factory.mktemp('llff'))
   writers.write_scene(scenes.get_scene('forward'), folder, 32, fmt='llff', num_views=10,
@@ -81,15 +52,6 @@ def dtu_root(tmp_path_factory):
   folder = str(tmp_path_factory.mktemp('dtu'))
   writers.write_scene(scenes.get_scene('table'), folder, 16, fmt='dtu')
   return folder
-
-
-@pytest.fixture(scope='module')
-def trained(scene, tmp_path_factory):
-  """A 4-step run (checkpoints 2 and 4) of the tiny model on `scene`."""
-  run_dir = str(tmp_path_factory.mktemp('run'))
-  train.main(argv(scene, run_dir))
-  assert sorted(os.listdir(os.path.join(run_dir, 'checkpoints'))) == ['2', '4']
-  return run_dir
 
 
 # (case id, bindings, words the message must contain). Each fails before anything is written.
@@ -172,6 +134,7 @@ def test_bad_settings_fail_before_anything_is_written(scene, tmp_path, bindings,
   assert not os.path.exists(run_dir)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize('script', [eval_script, render])
 def test_eval_and_render_validate_the_same_settings(script, trained, scene):
   before = snapshot(trained)
@@ -291,6 +254,7 @@ def test_a_degenerate_dtu_projection_names_its_file(dtu_root, tmp_path):
   assert not os.path.exists(run_dir)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize('script', [eval_script, render])
 def test_a_mistyped_checkpoint_folder_is_not_created(script, scene, trained):
   typo = trained + '_typo'
@@ -299,6 +263,7 @@ def test_a_mistyped_checkpoint_folder_is_not_created(script, scene, trained):
   assert not os.path.exists(typo)
 
 
+@pytest.mark.slow
 def test_compare_checks_every_folder_before_rendering(scene, trained):
   before = snapshot(trained)
   typo = trained + '_typo'
@@ -308,6 +273,7 @@ def test_compare_checks_every_folder_before_rendering(scene, trained):
   assert snapshot(trained) == before and not os.path.exists(typo)  # run A was not rendered
 
 
+@pytest.mark.slow
 def test_eval_refuses_a_run_of_other_data(scene, trained, llff_scene, tmp_path):
   before = snapshot(trained)
   message = fails(eval_script, argv(llff_scene, trained, "Config.dataset_loader = 'llff'",
@@ -321,6 +287,7 @@ def test_eval_refuses_a_run_of_other_data(scene, trained, llff_scene, tmp_path):
   assert snapshot(trained) == before
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize('script', [train, eval_script])
 def test_another_model_shape_names_the_setting(script, scene, trained):
   before = snapshot(trained)
@@ -329,6 +296,7 @@ def test_another_model_shape_names_the_setting(script, scene, trained):
   assert snapshot(trained) == before
 
 
+@pytest.mark.slow
 def test_a_second_train_on_a_locked_folder_names_the_holder(scene, trained):
   before = snapshot(trained)
   with run_lock.RunLock(trained):  # Another holder (a second open file description).
@@ -337,6 +305,7 @@ def test_a_second_train_on_a_locked_folder_names_the_holder(scene, trained):
   assert snapshot(trained) == before
 
 
+@pytest.mark.slow
 def test_a_corrupt_clock_file_names_itself(scene, trained, tmp_path):
   run_dir = str(tmp_path / 'run')
   shutil.copytree(trained, run_dir)
@@ -349,6 +318,7 @@ def test_a_corrupt_clock_file_names_itself(scene, trained, tmp_path):
   assert snapshot(run_dir) == before
 
 
+@pytest.mark.slow
 def test_a_finished_run_is_left_alone(scene, trained, capsys):
   before = snapshot(trained)
   train.main(argv(scene, trained))  # max_steps 4: already reached.
@@ -366,6 +336,7 @@ SUBPROCESS_CASES = [
 ]
 
 
+@pytest.mark.slow
 def test_the_scripts_print_one_line_and_exit_1(scene, tmp_path):
   env = dict(os.environ, PYTHONUNBUFFERED='1')
   procs = []

@@ -2,6 +2,7 @@
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
 from benchmarks.common import random_batch
 from internal import configs
@@ -9,6 +10,8 @@ from internal import freq_reg
 from internal import losses
 from internal import models
 from internal import train_utils
+
+pytestmark = pytest.mark.slow
 
 
 def setup(micro, rays=64, samples=8):

@@ -15,9 +15,9 @@ from internal import views as views_lib
 from internal.rays import Rays
 from internal.synthetic import scenes
 from internal.synthetic import writers
-from tests import random_poses_test
-from tests import tiny_runs
-from tests import train_utils_test
+from tests.helpers import tiny_runs
+from tests.helpers import tiny_views
+from tests.helpers import train_states
 
 _tv_map = jax.jit(losses.depth_tv_map, static_argnums=(2,))
 
@@ -73,6 +73,7 @@ def test_depth_tv_hand_computed_small_patch():
     losses.depth_tv_map(depth, None, 'l3')
 
 
+@pytest.mark.slow
 def test_depth_tv_of_the_train_step_weights_by_stop_gradient_opacity():
   """The step's TV (train_utils._depth_tv) weights each pixel by sg(acc of pixel 00): the
   opacity gets no gradient, the depth does; the fine level gets the annealed weight, the coarse
@@ -166,15 +167,16 @@ def regnerf_step():
   # the smallest graph that still trains (a much faster compile)
   model = models.MipNerfModel(num_levels=1, num_samples=2, use_viewdirs=False, max_deg_point=2,
                               mlp=models.MLP(net_depth=1, net_width=8))
-  views = random_poses_test._views('dtu')
+  views = tiny_views.for_dataset('dtu')
   cam = views_lib.camera_model(views)
   pool = jnp.asarray(random_poses.pose_pool('dtu', views, 8, seed=0))
-  batch = train_utils_test._batch(n=64)
-  state = train_utils_test._create_state(model, config, batch)
+  batch = train_states.sphere_batch(n=64)
+  state = train_states.create_state(model, config, batch)
   step = jax.jit(train_utils.make_train_step(model, config, cam))
   return config, step, state, batch, pool
 
 
+@pytest.mark.slow
 def test_train_step_renders_patches_and_logs_the_losses(regnerf_step):
   config, step, state, batch, pool = regnerf_step
   fractions = []
@@ -188,13 +190,14 @@ def test_train_step_renders_patches_and_logs_the_losses(regnerf_step):
     assert stats['loss'] == pytest.approx(
         stats['loss_color'] + stats['loss_depth_tv_weighted'], rel=1e-5)
     assert 'psnr_level0' in stats and 'psnr_level1' not in stats  # patches are not scored
-    assert not train_utils_test._trees_equal(new_state.params, state.params)
+    assert not train_states.trees_equal(new_state.params, state.params)
     fractions.append(float(stats['near_far_fraction']))
     state = new_state
   assert fractions == [0.625, 0.75, 0.875]  # steps 1..3 with N = 4: 0.5 + 0.5 step / 4
   assert step._cache_size() == 1
 
 
+@pytest.mark.slow
 def test_depth_smoothness_alone_moves_the_parameters(regnerf_step):
   """The patch loss's gradient reaches the model: with zero colour error the update is nonzero
   only through the depth term."""
@@ -202,15 +205,16 @@ def test_depth_smoothness_alone_moves_the_parameters(regnerf_step):
   no_colour = batch.replace(rays=batch.rays.replace(lossmult=0 * batch.rays.lossmult))
   new_state, stats = step(state, no_colour, pool)
   assert float(stats['loss_color']) == 0.0 and float(stats['grad_norm']) > 0
-  assert not train_utils_test._trees_equal(new_state.params, state.params)
+  assert not train_states.trees_equal(new_state.params, state.params)
 
 
+@pytest.mark.slow
 def test_patches_need_a_camera_and_a_pool(regnerf_step):
   config, _, state, batch, _ = regnerf_step
   model = models.MipNerfModel(num_samples=4)
   with pytest.raises(ValueError, match='patch_camera'):
     train_utils.make_train_step(model, config)
-  cam = views_lib.camera_model(random_poses_test._views('dtu'))
+  cam = views_lib.camera_model(tiny_views.for_dataset('dtu'))
   with pytest.raises(ValueError, match='pose_pool'):
     train_utils.make_train_step(model, config, cam)(state, batch)
 
@@ -230,6 +234,7 @@ def _check_regnerf_run(state, log, depth_tv_on=True):
   assert log['near_far_fraction'] == {s: 0.5 + 0.5 * s / 8 for s in range(1, 7)}
 
 
+@pytest.mark.slow
 def test_dtu_3_regnerf_trains(tmp_path):
   root = str(tmp_path / 'dtu')
   writers.write_scene(scenes.get_scene('table'), root, 32, fmt='dtu', scan=8)
@@ -240,6 +245,7 @@ def test_dtu_3_regnerf_trains(tmp_path):
   _check_regnerf_run(state, log)
 
 
+@pytest.mark.slow
 def test_llff_3_regnerf_trains(tmp_path):
   root = str(tmp_path / 'llff')
   writers.write_scene(scenes.get_scene('forward'), root, 128, fmt='llff', factors=(8,))
