@@ -17,7 +17,7 @@ from internal import train_utils
 from internal.rays import Batch, Rays
 from internal.synthetic import scenes
 from internal.synthetic import writers
-from tests import tiny_runs
+from tests.helpers import tiny_runs
 
 
 def _reference(seconds, max_steps, budget):
@@ -56,6 +56,7 @@ def test_checkpoint_mask_step_follows_its_training_time():
   assert train_clock.schedule_step_of(steps, 5, {'train_seconds': 5.0}) == 5
 
 
+@pytest.mark.slow
 def test_the_step_reads_its_schedules_at_the_given_position():
   config = configs.load_config([os.path.join(configs.CONFIG_DIR, 'blender_8_freenerf.gin')],
                                tiny_runs.TINY + ['Config.max_steps = 1000',
@@ -94,6 +95,7 @@ class FakeClock:
     return self.t
 
 
+@pytest.mark.slow
 def test_a_run_on_the_clock_ends_at_the_budget_with_every_schedule_finished(tmp_path,
                                                                             monkeypatch):
   root = str(tmp_path / 'spheres')
