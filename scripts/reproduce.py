@@ -1,4 +1,4 @@
-"""One command per paper table: trains and evaluates every scene of a table, then writes the
+r"""One command per paper table: trains and evaluates every scene of a table, then writes the
 tables.
 
     python -m scripts.reproduce --dataset dtu --views 3 6 9 --methods freenerf mipnerf regnerf \
