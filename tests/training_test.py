@@ -14,28 +14,13 @@ from internal import logging_utils
 from internal import parallel
 from internal import stop_signals
 from internal import training
-from internal.synthetic import scenes
-from internal.synthetic import writers
-
-DEMO = os.path.join(configs.CONFIG_DIR, 'demo.gin')
-TINY = ['Config.synthetic_scene = None', 'Config.num_train_views = None',
-        'Config.num_test_views = 2', 'Config.max_steps = 4', 'Config.batch_size = 32',
-        'Config.checkpoint_every = 2', 'Config.print_every = 1', 'Config.visualize_every = 0',
-        'Config.compute_lpips = False', 'Config.render_chunk_size = 64',
-        'MipNerfModel.num_samples = 8', 'MLP.net_depth = 2', 'MLP.net_width = 16',
-        'MLP.net_width_condition = 8', 'MLP.skip_layer = 2']
-
-
-@pytest.fixture(scope='module')
-def scene(tmp_path_factory):
-  folder = str(tmp_path_factory.mktemp('blender'))
-  writers.write_scene(scenes.get_scene('spheres'), folder, 16, num_train=4, num_val=1, num_test=2)
-  return folder
-
+from tests.helpers import script_runs
 
 def tiny_config(scene, run_dir):
-  return configs.load_config([DEMO], [f"Config.data_dir = '{scene}'",
-                                      f"Config.checkpoint_dir = '{run_dir}'", *TINY])
+  """The tiny run of script_runs on conftest's `scene` (module-scoped), as a Config."""
+  return configs.load_config([script_runs.DEMO], [f"Config.data_dir = '{scene}'",
+                                                  f"Config.checkpoint_dir = '{run_dir}'",
+                                                  *script_runs.TINY])
 
 
 @pytest.fixture
