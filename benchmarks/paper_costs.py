@@ -118,8 +118,9 @@ def measure(name, steps, extra_bindings=()):
           'mlp_tflop_per_step': mlp_flops_per_step(config, model) / 1e12}
 
 
-def _child(name, steps):
-  out = subprocess.run([sys.executable, '-m', 'benchmarks.paper_costs', name, str(steps)],
+def _child(name, steps, extra_bindings=()):
+  out = subprocess.run([sys.executable, '-m', 'benchmarks.paper_costs', name, str(steps)]
+                       + list(extra_bindings),
                        cwd=common.ROOT, capture_output=True, text=True, check=False)
   if out.returncode != 0:
     raise RuntimeError(f'measuring {name} failed: {out.stderr.strip().splitlines()[-1:]}')
@@ -141,8 +142,9 @@ def plan(names):
   return rows
 
 
-def projected(names=None, steps=2, gpu_tflops=20.0, progress=print):
-  """Measures one config per signature and projects every named config's run.
+def projected(names=None, steps=2, gpu_tflops=20.0, progress=print, extra_bindings=()):
+  """Measures one config per signature and projects every named config's run; `extra_bindings`
+  change the measured step only (smoke checks), not the projected facts.
 
   Returns a list of dicts: config, steps, rays, samples_per_ray, patch_rays, mlp_tflop_per_step,
   step_s (measured here), measured_as (the config whose measurement it shares), run_h (projected
@@ -153,7 +155,7 @@ def projected(names=None, steps=2, gpu_tflops=20.0, progress=print):
   for name, facts, sig in plan(names or paper_configs()):
     if sig not in measured:
       progress(f'measuring {name} ({steps} timed steps after a compiling one) ...')
-      measured[sig] = _child(name, steps)
+      measured[sig] = _child(name, steps, extra_bindings)
     m = measured[sig]
     gpu_step = facts['mlp_tflop_per_step'] / gpu_tflops
     rows.append(dict(facts, config=name, step_s=m['step_s'], measured_as=m['config'],

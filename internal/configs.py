@@ -108,6 +108,8 @@ class Config:
   # Evaluation (eval.py, and train.py's timed evaluations).
   eval_at_train_seconds: Optional[Tuple[float, ...]] = None  # train.py checkpoints and scores the
   #   test views when training time passes each of these seconds (clock paused while scoring).
+  eval_factor: int = 1  # Test views scored at 1 / eval_factor of the training resolution (h, w
+  #   and focal divided, images block-averaged): cheap scoring of long runs at many times.
   compute_lpips: bool = True  # Score LPIPS (VGG16, v0.1 lins) and the Average error per test view.
   lpips_input_range: str = 'standard'  # 'standard' (images -> [-1, 1]) or 'released' ([0, 1]).
   ssim_window: str = 'uniform'  # SSIM window: 'uniform' 7x7 (the release) or 'gaussian' (mip-NeRF).

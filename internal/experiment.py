@@ -125,7 +125,13 @@ def load_views(config, split):
   if config.data_dir is None:
     raise ConfigError('Config.data_dir is not set; bind it to a scene folder.')
   ensure_synthetic_scene(config)
-  return LOADERS[config.dataset_loader](config, split)
+  views = LOADERS[config.dataset_loader](config, split)
+  if split == 'test' and config.eval_factor > 1:
+    try:
+      views = views_lib.downscale_views(views, config.eval_factor)
+    except ValueError as e:
+      raise ConfigError(f'Config.eval_factor = {config.eval_factor}: {e}.') from None
+  return views
 
 
 def ensure_synthetic_scene(config):

@@ -226,6 +226,7 @@ def _check_regularizers(c, config):
 
 def _check_evaluation_and_bookkeeping(c, config):
   """Config's evaluation, seed, checkpoint and logging settings."""
+  c.at_least('eval_factor', 1)
   if config.eval_at_train_seconds is not None and (
       not config.eval_at_train_seconds or min(config.eval_at_train_seconds) <= 0):
     c.fail('eval_at_train_seconds', 'list training times in seconds > 0 (or None)')

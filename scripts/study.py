@@ -1,7 +1,9 @@
 """What accuracy costs in time: trains a grid of settings on generated few-shot scenes, scores the
 test views at fixed training times, and writes points.csv, PNG plots and a Markdown report.
 
-    python -m scripts.study [--out runs/study] [--quick] [--only PART ...] [--background]
+    python -m scripts.study [--out runs/study] [--tier quick|default|long] [--only PART ...]
+        [--background]
+    python -m scripts.study --tier long --out runs/long --background   # about 13 min a run
     python -m scripts.study --out runs/study --status
     python -m scripts.study --only baselines   # mip-NeRF, RegNeRF, FreeNeRF on the DTU-like scene
 
@@ -10,7 +12,11 @@ speed class (internal/study/run.py). Resumable: a finished run is skipped, an in
 resumes from its last timed evaluation, and nothing a run wrote is deleted. `--only` trains the
 runs of the named parts (comparisons) only; points.csv and the report always hold every finished
 run of the grid. Part 'baselines' trains mip-NeRF, RegNeRF and FreeNeRF on the DTU-like scene at
-3 views and prints their table (full-image and object PSNR / SSIM, depth MAE). `--background`
+3 views and prints their table (full-image and object PSNR / SSIM, depth MAE). Tier 'long'
+trains at the scale where few-shot training fails (208 x 156 DTU-like scene, 8 x 128 MLP, 48
+samples, 512 rays per step, the paper's schedule shapes): mip-NeRF, FreeNeRF and RegNeRF, two seeds
+each, on the DTU-like, forward-facing and object scenes in that order; its report plots test PSNR,
+object PSNR and object depth error against training time with the seed spread as a band. `--background`
 detaches the study and logs to OUT/study.log; `--status` prints how far it is. Run it alone on the
 machine: the time axis is wall time.
 """
@@ -29,7 +35,10 @@ def make_parser():
   parser.add_argument('--out', default='runs/study', help='runs, scenes and points.csv')
   parser.add_argument('--report_dir', default=None,
                       help='plots and results.md (default: OUT/report)')
-  parser.add_argument('--quick', action='store_true', help='a tiny grid on tiny scenes')
+  parser.add_argument('--tier', default='default', choices=plan.TIERS,
+                      help="the study's size: quick (tiny runs on tiny scenes, seconds), default "
+                      '(50 s runs on 48 x 36 scenes) or long (13 min runs on 208 x 156 scenes)')
+  parser.add_argument('--quick', action='store_true', help='the same as --tier quick')
   parser.add_argument('--only', nargs='+', default=None, choices=plan.PARTS, metavar='PART',
                       help='train only the runs of these study parts: ' + ', '.join(plan.PARTS))
   parser.add_argument('--background', action='store_true', help='detach; log to OUT/study.log')
@@ -64,7 +73,8 @@ def main(argv=None):
   elif args.background:
     start_in_background(args, argv)
   else:
-    rows = study_run.study(args.out, args.quick,
+    tier = 'quick' if args.quick else args.tier
+    rows = study_run.study(args.out, tier,
                            args.report_dir or os.path.join(args.out, 'report'), args.only)
     if args.only and 'baselines' in args.only:
       print_baselines(rows)

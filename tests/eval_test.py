@@ -10,6 +10,8 @@ import pytest
 from internal import configs
 from internal import errors
 from internal import evaluation
+from internal import experiment
+from tests.helpers import script_runs
 
 
 def fake_views(masks):
@@ -104,3 +106,19 @@ def test_undefined_metrics_are_skipped_in_means_and_written_as_null(tmp_path):
   text = (tmp_path / 'metrics.json').read_text()
   assert 'NaN' not in text and json.loads(text)['per_image'][0]['depth_mae'] is None
   assert sorted(os.listdir(tmp_path)) == ['metrics.csv', 'metrics.json']  # no temporary file
+
+
+def test_eval_factor_scores_test_views_at_a_lower_resolution(scene):
+  bindings = [f"Config.data_dir = '{scene}'", *script_runs.TINY]
+  full = experiment.load_views(configs.load_config([script_runs.DEMO], bindings), 'test')
+  half = experiment.load_views(
+      configs.load_config([script_runs.DEMO], bindings + ['Config.eval_factor = 2']), 'test')
+  assert (half.h, half.w, half.focal) == (full.h // 2, full.w // 2, full.focal / 2)
+  np.testing.assert_allclose(half.images[0, 0, 0],
+                             full.images[0, :2, :2].reshape(-1, 3).mean(0), rtol=1e-6)
+  train = experiment.load_views(
+      configs.load_config([script_runs.DEMO], bindings + ['Config.eval_factor = 2']), 'train')
+  assert train.w == full.w  # Training views keep their resolution.
+  with pytest.raises(errors.ConfigError, match='Config.eval_factor = 32'):
+    experiment.load_views(
+        configs.load_config([script_runs.DEMO], bindings + ['Config.eval_factor = 32']), 'test')

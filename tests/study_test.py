@@ -18,7 +18,7 @@ from scripts import study as study_script
 @pytest.fixture(scope='module')
 def quick_study(tmp_path_factory):
   out = str(tmp_path_factory.mktemp('study'))
-  rows = study_run.study(out, quick=True, report_dir=os.path.join(out, 'report'))
+  rows = study_run.study(out, 'quick', report_dir=os.path.join(out, 'report'))
   return out, rows
 
 
@@ -71,7 +71,7 @@ def test_a_finished_study_is_not_trained_again(quick_study, monkeypatch):
   def fail(config):
     raise AssertionError(f'{config.checkpoint_dir} trained again')
   monkeypatch.setattr(study_run.training, 'train', fail)
-  assert study_run.study(out, quick=True) == rows
+  assert study_run.study(out, 'quick') == rows
   progress = json.load(open(os.path.join(out, 'progress.json')))
   assert progress['runs_done'] == progress['runs_total'] == len(plan.quick_grid())
 
@@ -132,7 +132,7 @@ def test_the_reports_defaults_are_the_drivers_base_run():
 def test_every_run_config_parses():
   folders = {kind: f'/data/{kind}' for kind in plan.SCENE_KINDS}
   for run in plan.default_grid():
-    config = plan.run_config(run, plan.Scale(), folders, '/tmp/x')
+    config = plan.run_config(run, plan.Scale(), folders, '/tmp/x', 1000)
     assert config.batch_size == run.knobs.batch_size
     assert (config.freq_reg and config.freq_reg_mode == run.knobs.mask_mode) == (
         run.knobs.method == 'freenerf')

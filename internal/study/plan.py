@@ -22,7 +22,16 @@ DTU_TEST_IDS = (1, 15, 29, 45)  # Four of the pixelNeRF split's DTU test views, 
 BASELINE_METHODS = ('mipnerf', 'regnerf', 'freenerf')  # Part 'baselines', on the DTU-like scene.
 # The study's parts (comparisons), as default_grid names them.
 PARTS = ('views', 'samples', 'batch', 'width', 'precision', 'occ', 'mask_order', 'regnerf',
-         'reg_length', 'fixed_ratio', 'occ_range', 'seeds', 'baselines')
+         'regnerf_tv', 'reg_length', 'fixed_ratio', 'occ_range', 'seeds', 'baselines', 'long',
+         'long_occ_range')
+TIERS = ('quick', 'default', 'long')
+# The width the paper trains each kind at (DTU 1600 / 4, LLFF 4032 / 8, Blender 800 / 2): RegNeRF's
+# depth smoothness weights were tuned for its pixel spacing.
+PAPER_WIDTH = {'blender': 400, 'dtu': 400, 'llff': 504}
+# The schedule lengths of the paper configs as fractions of a 1500-step run (the release's
+# 512-step warm-up and depth-smoothness anneal, 256-step sample-space anneal).
+PAPER_WARMUP_FRACTION = 512 / 1500
+PAPER_NEAR_FAR_FRACTION = 256 / 1500
 
 
 @dataclasses.dataclass(frozen=True)
@@ -39,6 +48,8 @@ class Knobs:
   occ_reg_mult: float = 0.01  # FreeNeRF L_occ weight (0: off).
   occ_reg_range: Optional[int] = None  # L_occ's M; None: the paper config's (10 DTU, 20 others,
   #   chosen for 128 samples: at 32 samples it spans 4x the share of each ray).
+  tv_resolution_scaled: bool = True  # RegNeRF: depth smoothness weights times
+  #   (width / PAPER_WIDTH)^2, so they weigh the same geometry as at the paper's resolution.
   seed: int = 0
 
 
@@ -66,6 +77,10 @@ class Scale:
   blender_train_frames: int = 100
   mlp_depth: int = 4
   compute_lpips: bool = True
+  eval_factor: int = 1  # Test views scored at 1 / eval_factor of the training resolution.
+  # Warm-up and RegNeRF anneal lengths: None, fixed CPU-scale lengths (50 / 50 / 25 steps); a
+  # number, the paper configs' lengths as these fractions of the run's steps.
+  warmup_fraction: Optional[float] = None
 
 
 # Its first evaluation at a quarter of the budget: at 4 ms a step the pilot's rate is noisy and
@@ -74,6 +89,16 @@ QUICK_SCALE = Scale(res=32, budget_seconds=1.5, eval_fractions=(0.25, 1.0), pilo
                     num_test_views=2, blender_train_frames=100, mlp_depth=1, compute_lpips=False)
 # Quick mode: the default scale's knob values would make tiny runs slow; these keep it tiny.
 QUICK_BASE = Knobs(num_samples=4, batch_size=64, net_width=8)
+# The long tier: the scale where few-shot training fails (the release's mip-NeRF collapses on the
+# DTU-like scene at 200 x 150; 208 x 156 here, a multiple of the DTU layout's factor 4): 8 x 128
+# MLP, 48 samples per level, 512 rays per step, the paper's schedule shapes, scored at 6 times on
+# half-resolution test views (4 views, 104 x 78 on DTU).
+LONG_SCALE = Scale(res=208, budget_seconds=780.0, eval_fractions=tuple(i / 6 for i in range(1, 7)),
+                   pilot_steps=15, num_test_views=4, blender_train_frames=100, mlp_depth=8,
+                   compute_lpips=False, eval_factor=2, warmup_fraction=PAPER_WARMUP_FRACTION)
+LONG_BASE = Knobs(num_samples=48, batch_size=512, net_width=128)
+# L_occ's M of the DTU config (10 of 128 samples) scaled to the long tier's 48 samples.
+LONG_OCC_RANGE_SCALED = 4
 
 
 def _label(knobs, base):
@@ -94,6 +119,8 @@ def _one_knob_comparisons(add, base, kind):
     for value in values:
       add(part, kind, BASE_VIEWS, **{field: value})
   add('regnerf', kind, BASE_VIEWS, method='regnerf')
+  if kind == 'dtu':  # RegNeRF with the paper's weights unscaled (what the study once ran).
+    add('regnerf_tv', kind, BASE_VIEWS, method='regnerf', tv_resolution_scaled=False)
 
 
 def default_grid(base=Knobs()):
@@ -150,9 +177,35 @@ def quick_grid():
               dataclasses.replace(base, num_samples=8), ('samples',))]
 
 
-def scale_and_grid(quick):
-  """(Scale, [Run]) of the study: the default one, or the tiny one of quick mode."""
-  return (QUICK_SCALE, quick_grid()) if quick else (Scale(), default_grid())
+def long_grid(base=LONG_BASE):
+  """The long tier, most telling runs first so a partial tier is already useful: mip-NeRF,
+  FreeNeRF and RegNeRF on the DTU-like scene (seeds 0 and 1), FreeNeRF with L_occ's M scaled to
+  48 samples, then the same three methods on the forward-facing and object scenes."""
+  runs = []
+
+  def add(part, kind, **changes):
+    knobs = dataclasses.replace(base, **changes)
+    label = _label(dataclasses.replace(knobs, method=base.method), base)
+    runs.append(Run(f'{kind}_{BASE_VIEWS}v_{knobs.method}_{label}', kind,
+                    BASE_VIEWS, knobs, (part,)))
+
+  for kind in ('dtu', 'llff', 'blender'):
+    for seed in (0, 1):
+      for method in ('mipnerf', 'freenerf', 'regnerf'):
+        add('long', kind, method=method, seed=seed)
+    if kind == 'dtu':
+      for seed in (0, 1):
+        add('long_occ_range', kind, occ_reg_range=LONG_OCC_RANGE_SCALED, seed=seed)
+  return runs
+
+
+def scale_and_grid(tier):
+  """(Scale, [Run]) of a study tier: 'quick' (tiny, the driver's smoke test), 'default' or
+  'long'."""
+  if tier not in TIERS:
+    raise ValueError(f'study tier {tier!r} is unknown; use one of {TIERS}')
+  return {'quick': (QUICK_SCALE, quick_grid()), 'default': (Scale(), default_grid()),
+          'long': (LONG_SCALE, long_grid())}[tier]
 
 
 def config_files(run):
@@ -203,12 +256,40 @@ def run_bindings(run, scale, data_folder, run_dir):
       f'MipNerfModel.num_samples = {k.num_samples}', f'MLP.net_depth = {scale.mlp_depth}',
       f'MLP.net_width = {k.net_width}', f'MLP.skip_layer = {max(scale.mlp_depth // 2, 1)}',
       f'MLP.net_width_condition = {max(k.net_width // 2, 1)}',
-      f"MLP.matmul_dtype = '{k.matmul_dtype}'",
-      # RegNeRF at this scale: 8 patches of 8 x 8 rays, its anneals shortened with the warm-up
-      # (RegNeRF: 512- and 256-step anneals against a 512-step warm-up).
-      'Config.patch_batch_size = 8', 'Config.depth_tv_anneal_steps = 50',
-      'Config.anneal_near_far_steps = 25', 'Config.random_pose_pool_size = 2000']
+      f"MLP.matmul_dtype = '{k.matmul_dtype}'", f'Config.eval_factor = {scale.eval_factor}',
+      # RegNeRF: 8 patches of 8 x 8 rays (the paper's one patch ray per colour ray at 512 rays).
+      'Config.patch_batch_size = 8', 'Config.random_pose_pool_size = 2000']
   return bindings + _data_bindings(run, scale, data_folder) + _freenerf_bindings(k)
+
+
+def schedule_bindings(scale, max_steps):
+  """The run's length and its warm-up and RegNeRF anneal lengths: fixed CPU-scale ones, or the
+  paper configs' as fractions of max_steps (Scale.warmup_fraction)."""
+  if scale.warmup_fraction is None:  # RegNeRF's anneals shortened with the 50-step warm-up.
+    warmup, near_far = 50, 25
+  else:
+    warmup = max(1, round(scale.warmup_fraction * max_steps))
+    near_far = max(1, round(PAPER_NEAR_FAR_FRACTION / PAPER_WARMUP_FRACTION * warmup))
+  return [f'Config.max_steps = {max_steps}', f'Config.lr_delay_steps = {warmup}',
+          f'Config.depth_tv_anneal_steps = {warmup}', f'Config.anneal_near_far_steps = {near_far}']
+
+
+def depth_tv_scale(kind, width):
+  """(width / PAPER_WIDTH[kind])^2: the squared depth differences of neighbouring pixels of a
+  smooth surface grow as the square of the pixel spacing, so RegNeRF's weights times this scale
+  weigh the same geometry at `width` as the paper's weights at the paper's resolution."""
+  return (width / PAPER_WIDTH[kind]) ** 2
+
+
+def _tv_bindings(run, scale, config):
+  """RegNeRF's depth smoothness weights of `config` scaled to the study's resolution."""
+  if run.knobs.method != 'regnerf' or not run.knobs.tv_resolution_scaled:
+    return []
+  s = depth_tv_scale(run.kind, scale.res)
+  bindings = [f'Config.depth_tv_mult = {config.depth_tv_mult * s!r}']
+  if config.depth_tv_mult_final is not None:
+    bindings += [f'Config.depth_tv_mult_final = {config.depth_tv_mult_final * s!r}']
+  return bindings
 
 
 def speed_key(run):
@@ -220,7 +301,15 @@ def speed_key(run):
           k.matmul_dtype)
 
 
-def run_config(run, scale, folders, run_dir, extra=()):
-  """The loaded Config of a run: its gin files, its bindings, then `extra`."""
-  return configs.load_config(config_files(run),
-                             run_bindings(run, scale, folders[run.kind], run_dir) + list(extra))
+def run_config(run, scale, folders, run_dir, max_steps, extra=()):
+  """The loaded Config of a run of `max_steps` steps: its gin files, its bindings, its schedule
+  lengths, RegNeRF's scaled depth smoothness weights, then `extra`."""
+  bindings = (run_bindings(run, scale, folders[run.kind], run_dir)
+              + schedule_bindings(scale, max_steps))
+  config = configs.load_config(config_files(run), bindings)
+  tv = _tv_bindings(run, scale, config)
+  if tv:
+    config = configs.load_config(config_files(run), bindings + tv + list(extra))
+  elif extra:
+    config = configs.load_config(config_files(run), bindings + list(extra))
+  return config

@@ -19,15 +19,15 @@ from internal.study import plan
 # only a setting of mask mode 'fixed').
 DEFAULTS = {'method': plan.Knobs.method, 'num_views': plan.BASE_VIEWS}
 DEFAULTS.update((f.name, f.default) for f in dataclasses.fields(plan.Knobs)
-                if f.name not in DEFAULTS and f.name != 'fixed_ratio')
+                if f.name not in DEFAULTS and f.name not in ('fixed_ratio', 'tv_resolution_scaled'))
 # Settings that only FreeNeRF has (mip-NeRF / RegNeRF rows leave them empty or 'none').
 FREENERF_ONLY = ('reg_end_ratio', 'mask_mode', 'fixed_ratio', 'occ_reg_mult', 'occ_reg_range')
 INT_COLUMNS = ('seed', 'num_views', 'num_samples', 'batch_size', 'net_width', 'checkpoint',
                'final', 'step', 'occ_reg_range')
 FLOAT_COLUMNS = ('reg_end_ratio', 'fixed_ratio', 'occ_reg_mult', 'budget_seconds',
                  'train_seconds', 'compile_seconds', 'ms_per_step', 'psnr', 'ssim', 'lpips',
-                 'object_psnr', 'object_ssim', 'depth_mae', 'near_weight', 'floater_fraction',
-                 'render_seconds_per_image')
+                 'object_psnr', 'object_ssim', 'depth_mae', 'object_depth_median_rel',
+                 'near_weight', 'floater_fraction', 'render_seconds_per_image')
 TEXT_COLUMNS = ('run', 'scene_kind', 'method', 'matmul_dtype', 'mask_mode')
 REQUIRED = ('run', 'parts', 'scene_kind', 'num_views', 'method', 'checkpoint', 'train_seconds',
             'psnr')
@@ -41,7 +41,8 @@ QUALITY = ('psnr', 'ssim', 'lpips', 'depth_mae')
 # Column -> (name in tables and figures, format).
 FORMATS = {'psnr': ('PSNR', '.2f'), 'ssim': ('SSIM', '.3f'), 'lpips': ('LPIPS', '.3f'),
            'object_psnr': ('Obj. PSNR', '.2f'), 'object_ssim': ('Obj. SSIM', '.3f'),
-           'depth_mae': ('Depth MAE', '.4f'), 'ms_per_step': ('ms/step', '.1f'),
+           'depth_mae': ('Depth MAE', '.4f'),
+           'object_depth_median_rel': ('Obj. depth err.', '.2f'), 'ms_per_step': ('ms/step', '.1f'),
            'train_seconds': ('Train s', '.1f'), 'step': ('Steps', 'd'),
            'near_weight': ('Near weight', '.4f'), 'floater_fraction': ('Floater frac.', '.4f'),
            'render_seconds_per_image': ('Render s/image', '.3f'),

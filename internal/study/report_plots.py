@@ -10,11 +10,17 @@ import numpy as np  # pylint: disable=g-import-not-at-top
 
 from internal.study import report_data as data  # pylint: disable=g-import-not-at-top
 
+# One colour per method and per scene kind in every figure (the two sets never share a colour);
+# bars of other series in greys.
 METHOD_COLORS = {'mipnerf': 'tab:blue', 'regnerf': 'tab:green', 'freenerf': 'tab:red'}
+SCENE_COLORS = {'blender': 'tab:purple', 'dtu': 'tab:brown', 'llff': 'tab:olive'}
+SERIES_GREYS = ('0.25', '0.55', '0.75', '0.9')
 DPI = 100
+# Every PSNR axis spans at least this many dB, so a 0.2 dB gap does not fill a panel.
+MIN_PSNR_SPAN = 3.0
 
 
-def _grid(nrows, ncols, width=3.4, height=2.5):
+def grid(nrows, ncols, width=3.4, height=2.5):
   fig, axes = plt.subplots(nrows, ncols, figsize=(width * ncols, height * nrows), squeeze=False)
   return fig, axes
 
@@ -36,7 +42,7 @@ def _curve(ax, run, **style):
     ax.plot(xs, ys, marker='o', markersize=3, linewidth=1.2, **style)
 
 
-def _style_axes(ax, title, xlabel, ylabel, legend=True):
+def style_axes(ax, title, xlabel, ylabel, legend=True):
   if title:
     ax.set_title(title, fontsize=9)
   ax.set_xlabel(xlabel, fontsize=8)
@@ -47,8 +53,17 @@ def _style_axes(ax, title, xlabel, ylabel, legend=True):
     ax.legend(fontsize=7)
 
 
+def min_span(ax, span=MIN_PSNR_SPAN):
+  """Widens the y-range of `ax` around its centre to at least `span`."""
+  low, high = ax.get_ylim()
+  if high - low < span:
+    centre = (low + high) / 2
+    ax.set_ylim(centre - span / 2, centre + span / 2)
+
+
 def _style_time_axes(ax, title):
-  _style_axes(ax, title, 'training wall time (s)', 'test PSNR (dB)')
+  style_axes(ax, title, 'training wall time (s)', 'test PSNR (dB)')
+  min_span(ax)
 
 
 def quality_vs_time(chosen, out_dir):
@@ -57,7 +72,7 @@ def quality_vs_time(chosen, out_dir):
   kinds = data.ordered({k[0] for k in chosen}, data.SCENE_ORDER)
   views = data.ordered({k[1] for k in chosen})
   methods = data.ordered({k[2] for k in chosen}, data.METHOD_ORDER)
-  fig, axes = _grid(len(kinds), len(views))
+  fig, axes = grid(len(kinds), len(views))
   for i, kind in enumerate(kinds):
     for j, v in enumerate(views):
       ax = axes[i][j]
@@ -73,47 +88,57 @@ def quality_vs_time(chosen, out_dir):
   return _save(fig, out_dir, 'quality_vs_time.png')
 
 
-def knob(chosen, part, base_value, out_dir):
-  """One panel per scene kind, one PSNR-vs-time line per value of the part's knob; chosen maps
-  (scene_kind, value) -> run."""
+def _noise_band(ax, run, noise):
+  """The base run's PSNR curve +- `noise` (the seeds' final-PSNR spread) as a grey band: a knob's
+  curve inside it is not told apart from seed noise."""
+  points = [(e['train_seconds'], e['psnr']) for e in run['evals']
+            if data.finite(e['train_seconds']) and data.finite(e['psnr'])]
+  if points and noise:
+    xs, ys = (np.array(v) for v in zip(*points))
+    ax.fill_between(xs, ys - noise, ys + noise, color='0.5', alpha=0.15, linewidth=0,
+                    label=f'base +- seed spread ({noise:.2f} dB)')
+
+
+def knob(chosen, part, base_value, out_dir, noise=None):
+  """One panel per scene kind, one PSNR-vs-time line per value of the part's knob, the base
+  run's seed-noise band behind them; chosen maps (scene_kind, value) -> run."""
   name = data.KNOB_PARTS[part]
   kinds = data.ordered({k[0] for k in chosen}, data.SCENE_ORDER)
   values = data.ordered({k[1] for k in chosen})
   colors = plt.get_cmap('viridis')(np.linspace(0.0, 0.85, len(values)))
-  fig, axes = _grid(1, len(kinds))
+  fig, axes = grid(1, len(kinds))
   for j, kind in enumerate(kinds):
     ax = axes[0][j]
     for value, color in zip(values, colors):
       if (kind, value) in chosen:
         note = ' (base)' if data.same(value, base_value) else ''
+        if note:
+          _noise_band(ax, chosen[(kind, value)], noise)
         _curve(ax, chosen[(kind, value)], color=color, label=f'{name} {value}{note}')
     _style_time_axes(ax, f'{kind}, 3 views')
   fig.suptitle(f'Test PSNR vs training wall time by {name} (FreeNeRF)', fontsize=10)
   return _save(fig, out_dir, f'knob_{part}.png')
 
 
-def _pareto_panel(ax, xs, ys, labels, front, xlabel, title):
+def _pareto_panel(ax, xs, ys, front, xlabel, title):
+  """The points, their front as a step line; the front's settings are in the report's table."""
   ax.scatter(xs, ys, s=8, color='0.6', label='all points')
   fx, fy = [xs[i] for i in front], [ys[i] for i in front]
   # Step line: the best PSNR reachable at no more cost, held until the next front point.
   ax.step(fx + [max(xs)], fy + [fy[-1]], where='post', color='tab:red', linewidth=1.2,
           label='Pareto front')
   ax.scatter(fx, fy, s=14, color='tab:red', zorder=3)
-  middle = (min(xs) + max(xs)) / 2
-  for i in front:  # Labels point inwards so the right-hand ones stay inside the panel.
-    right = xs[i] > middle
-    ax.annotate(labels[i], (xs[i], ys[i]), textcoords='offset points',
-                xytext=(-4 if right else 4, -9), ha='right' if right else 'left', fontsize=6)
-  _style_axes(ax, title, xlabel, 'test PSNR (dB)', legend=False)
+  style_axes(ax, title, xlabel, 'test PSNR (dB)', legend=False)
+  min_span(ax)
   ax.legend(fontsize=7, loc='lower right')
 
 
 def pareto(panels, title, render, out_dir):
   """One panel per scene kind of report_data.pareto_panels: the points and their front."""
-  fig, axes = _grid(1, len(panels), width=4.2, height=3.2)
+  fig, axes = grid(1, len(panels), width=4.2, height=3.2)
   xlabel = 'render time per test image (s)' if render else 'training wall time (s)'
-  for j, (kind, (_, xs, ys, labels, front)) in enumerate(panels.items()):
-    _pareto_panel(axes[0][j], xs, ys, labels, front, xlabel,
+  for j, (kind, (_, xs, ys, _, front)) in enumerate(panels.items()):
+    _pareto_panel(axes[0][j], xs, ys, front, xlabel,
                   f'{kind}, 3 views' + ('' if render else ' (every eval)'))
   fig.suptitle(title + (' (final PSNR of each run)' if render else ''), fontsize=10)
   return _save(fig, out_dir, 'pareto_render.png' if render else 'pareto_train.png')
@@ -130,19 +155,22 @@ def _line_panel(ax, chosen, kinds, key, xlabel, ylabel):
     pts = sorted((x, chosen[(k, x)][key]) for k, x in chosen if k == kind and x is not None and
                  data.finite(chosen[(k, x)].get(key)))
     if pts:
-      colors[kind] = ax.plot(*zip(*pts), marker='o', markersize=4, label=kind)[0].get_color()
+      colors[kind] = ax.plot(*zip(*pts), marker='o', markersize=4, label=kind,
+                             color=SCENE_COLORS.get(kind))[0].get_color()
   if not colors:
     ax.text(0.5, 0.5, f'{ylabel}: not measured', ha='center', va='center', transform=ax.transAxes,
             fontsize=8)
   ax.xaxis.set_major_formatter(matplotlib.ticker.PercentFormatter(1.0))
-  _style_axes(ax, '', xlabel, ylabel)
+  style_axes(ax, '', xlabel, ylabel)
+  if key == 'psnr':
+    min_span(ax)
   return colors
 
 
 def fixed_ratio(chosen, kinds, out_dir):
   """Claim 1: final PSNR and depth MAE vs the fixed visible fraction, the scheduled mask's run
   (key (kind, None)) dashed."""
-  fig, axes = _grid(1, 2)
+  fig, axes = grid(1, 2)
   for ax, key, ylabel in ((axes[0][0], 'psnr', 'final test PSNR (dB)'),
                           (axes[0][1], 'depth_mae', 'final depth MAE (ray units)')):
     colors = _line_panel(ax, chosen, kinds, key, 'visible frequency fraction', ylabel)
@@ -156,22 +184,22 @@ def fixed_ratio(chosen, kinds, out_dir):
 
 def view_gaps(gaps, kinds, views, means, out_dir):
   """Claim 2: the FreeNeRF - mip-NeRF final PSNR gap vs views, per kind and their mean."""
-  fig, axes = _grid(1, 1, width=4.4, height=3.0)
+  fig, axes = grid(1, 1, width=4.4, height=3.0)
   ax = axes[0][0]
   for kind in kinds:
     pts = [(v, gaps[(kind, v)][1] - gaps[(kind, v)][0]) for v in views if (kind, v) in gaps]
-    ax.plot(*zip(*pts), marker='o', markersize=4, label=kind)
+    ax.plot(*zip(*pts), marker='o', markersize=4, label=kind, color=SCENE_COLORS.get(kind))
   ax.plot(*zip(*means), color='black', linestyle='--', marker='s', markersize=4, label='mean')
   ax.axhline(0.0, color='0.5', linewidth=0.8)
   ax.set_xticks(views)
-  _style_axes(ax, 'Final PSNR gap vs views', 'number of training views',
+  style_axes(ax, 'Final PSNR gap vs views', 'number of training views',
               'PSNR gap FreeNeRF - mip-NeRF (dB)')
   return _save(fig, out_dir, 'claim2_views.png')
 
 
 def reg_length(chosen, kinds, out_dir):
   """Claim 3: final PSNR and LPIPS vs the regularization length."""
-  fig, axes = _grid(1, 2)
+  fig, axes = grid(1, 2)
   xlabel = 'T_reg (fraction of training)'
   _line_panel(axes[0][0], chosen, kinds, 'psnr', xlabel, 'final test PSNR (dB)')
   _line_panel(axes[0][1], chosen, kinds, 'lpips', xlabel, 'final test LPIPS')
@@ -188,7 +216,8 @@ def _bars(ax, groups, series, values, ylabel, title):
     shown = [(i, h) for i, h in shown if data.finite(h)]  # A zero bar would read as measured.
     if shown:
       at, heights = zip(*shown)
-      ax.bar(x[list(at)] + (s - (len(series) - 1) / 2) * width, heights, width, label=label)
+      ax.bar(x[list(at)] + (s - (len(series) - 1) / 2) * width, heights, width, label=label,
+             color=SERIES_GREYS[s % len(SERIES_GREYS)], edgecolor='black', linewidth=0.5)
   ax.set_xticks(x)
   ax.set_xticklabels([str(g) if not isinstance(g, tuple) else f'{g[0]}, {g[1]} views'
                       for g in groups], fontsize=7)
@@ -207,7 +236,7 @@ OCC_METRICS = (('near_weight', 'weight in first M samples'),
 def occ(chosen, kinds, mults, out_dir):
   """Claim 4: near-camera floaters with vs without L_occ (grouped bars per scene kind)."""
   series = [(m, 'without L_occ' if m == 0 else f'L_occ x {m:g}') for m in mults]
-  fig, axes = _grid(1, len(OCC_METRICS), width=3.2)
+  fig, axes = grid(1, len(OCC_METRICS), width=3.2)
   for j, (key, ylabel) in enumerate(OCC_METRICS):
     _bars(axes[0][j], kinds, series, {k: r.get(key) for k, r in chosen.items()}, ylabel,
           data.FORMATS[key][0])
@@ -218,12 +247,9 @@ def occ(chosen, kinds, mults, out_dir):
 def mask_order(chosen, groups, out_dir):
   """Claim 5: final PSNR by mask order per (scene kind, views) group."""
   modes = data.MASK_ORDERS
-  fig, axes = _grid(1, 1, width=max(4.0, 1.3 * len(groups) + 1.5), height=3.0)
+  fig, axes = grid(1, 1, width=max(4.0, 1.3 * len(groups) + 1.5), height=3.0)
   _bars(axes[0][0], groups, [(m, m) for m in modes],
         {(c[:2], c[2]): r['psnr'] for c, r in chosen.items()}, 'final test PSNR (dB)',
         'Final PSNR by mask order')
-  shown = [chosen[g + (m,)]['psnr'] for g in groups for m in modes]
-  shown = [v for v in shown if data.finite(v)]
-  if shown:  # Bars start near the lowest value so small differences stay visible.
-    axes[0][0].set_ylim(min(shown) - 1.0, max(shown) + 0.5)
+  # Bars start at 0 dB: a gap of a few tenths stays as small as it is (the table has its value).
   return _save(fig, out_dir, 'claim5_mask_order.png')

@@ -66,7 +66,8 @@ def knob_section(runs, out_dir, part, base):
   chosen = data.knob_runs(runs, part, base)
   if not chosen:
     return _skip(title, f"no 3-view FreeNeRF rows of part '{part}'"), None
-  path = plots.knob(chosen, part, base[knob], out_dir)
+  noise = data.seed_noise(data.seed_spreads(runs, base))
+  path = plots.knob(chosen, part, base[knob], out_dir, noise and noise['mean_spread'])
   keys = ('ms_per_step', 'train_seconds', 'step', 'compile_seconds') + data.QUALITY
   rows = [[kind, value] + _metric_cells(chosen[(kind, value)], keys)
           for kind in data.ordered({k[0] for k in chosen}, data.SCENE_ORDER)

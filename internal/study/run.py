@@ -33,13 +33,14 @@ from internal.synthetic import writers
 PILOT_INTERVAL = 5  # Steps per timed interval of a pilot run.
 COLUMNS = ('run', 'seed', 'parts', 'scene_kind', 'num_views', 'method', 'num_samples',
            'batch_size', 'net_width', 'matmul_dtype', 'reg_end_ratio', 'mask_mode', 'fixed_ratio',
-           'occ_reg_mult', 'occ_reg_range', 'budget_seconds', 'max_steps', 'checkpoint', 'final',
+           'occ_reg_mult', 'occ_reg_range', 'tv_resolution_scaled', 'budget_seconds', 'max_steps',
+           'checkpoint', 'final',
            'train_seconds', 'step', 'compile_seconds', 'ms_per_step', 'psnr', 'ssim', 'lpips',
-           'object_psnr', 'object_ssim', 'depth_mae', 'near_weight', 'floater_fraction',
-           'render_seconds_per_image')
+           'object_psnr', 'object_ssim', 'depth_mae', 'object_depth_median_rel', 'near_weight',
+           'floater_fraction', 'render_seconds_per_image')
 # Metrics a timed evaluation may lack (LPIPS off, no masks, no true depth): empty cells.
-OPTIONAL_METRICS = ('lpips', 'object_psnr', 'object_ssim', 'depth_mae', 'near_weight',
-                    'floater_fraction')
+OPTIONAL_METRICS = ('lpips', 'object_psnr', 'object_ssim', 'depth_mae', 'object_depth_median_rel',
+                    'near_weight', 'floater_fraction')
 
 
 def write_json(path, data):
@@ -87,8 +88,8 @@ def pilot_seconds_per_step(run, scale, folders, out, cache):
     return cache[key]
   run_dir = os.path.join(out, 'pilot')
   shutil.rmtree(run_dir, ignore_errors=True)
-  config = plan.run_config(run, scale, folders, run_dir, [
-      f'Config.max_steps = {scale.pilot_steps}', f'Config.print_every = {PILOT_INTERVAL}',
+  config = plan.run_config(run, scale, folders, run_dir, scale.pilot_steps, [
+      f'Config.print_every = {PILOT_INTERVAL}',
       'Config.compute_lpips = False',
       'Config.max_train_seconds = 1e9'])  # A budget makes every step sync, as in the real run.
   training.train(config)
@@ -112,7 +113,8 @@ def _settings_cells(run):
       'mask_mode': k.mask_mode if freenerf else 'none',
       'fixed_ratio': k.fixed_ratio if freenerf and k.mask_mode == 'fixed' else '',
       'occ_reg_mult': k.occ_reg_mult if freenerf else 0.0,
-      'occ_reg_range': k.occ_reg_range if freenerf and k.occ_reg_range is not None else ''}
+      'occ_reg_range': k.occ_reg_range if freenerf and k.occ_reg_range is not None else '',
+      'tv_resolution_scaled': k.tv_resolution_scaled if k.method == 'regnerf' else ''}
 
 
 def run_rows(run, scale, run_dir, max_steps):
@@ -150,8 +152,8 @@ def train_run(run, scale, folders, out, pilots):
   rate = pilot_seconds_per_step(run, scale, folders, out, pilots)
   max_steps = max(2, int(scale.budget_seconds / rate))
   evals = tuple(round(f * scale.budget_seconds, 3) for f in scale.eval_fractions)
-  config = plan.run_config(run, scale, folders, run_dir, [
-      f'Config.max_steps = {max_steps}', f'Config.max_train_seconds = {scale.budget_seconds}',
+  config = plan.run_config(run, scale, folders, run_dir, max_steps, [
+      f'Config.max_train_seconds = {scale.budget_seconds}',
       "Config.schedule_clock = 'seconds'",
       f'Config.eval_at_train_seconds = {evals}'])
   training.train(config)
@@ -189,14 +191,17 @@ def machine():
   return f'{cpu}, {os.cpu_count()} cores, {jax.devices()[0].platform}, JAX {jax.__version__}'
 
 
-def study(out, quick=False, report_dir=None, only=None):
+def study(out, tier='default', report_dir=None, only=None, scale_and_grid=None):
   """Runs (or resumes) the grid's runs of the parts `only` (default: all); writes OUT/points.csv
   from every finished run of the grid, and the report into report_dir when given.
+
+  `scale_and_grid` replaces the tier's (Scale, [Run]) (the GPU tier's shorter grid); the tier
+  still picks the report.
 
   Returns:
     the rows of points.csv (dicts of COLUMNS).
   """
-  scale, grid = plan.scale_and_grid(quick)
+  scale, grid = scale_and_grid or plan.scale_and_grid(tier)
   todo = [run for run in grid if not only or set(run.parts) & set(only)]
   os.makedirs(out, exist_ok=True)
   folders = write_scenes(os.path.join(out, 'data'), scale)
@@ -212,13 +217,17 @@ def study(out, quick=False, report_dir=None, only=None):
       write_json(progress_path, {
           'runs_done': index + 1, 'runs_total': len(todo), 'last_run': run.name,
           'elapsed_seconds': previous + time.time() - began, 'machine': machine(),
-          'scale': dataclasses.asdict(scale), 'quick': quick})
+          'scale': dataclasses.asdict(scale), 'tier': tier})
   rows = finished_rows(grid, out)
   points = os.path.join(out, 'points.csv')
   write_points(rows, points)
-  if report_dir:
-    from internal.study import report_text  # matplotlib only when a report is asked for
-    report_text.write_report(points, report_dir)
+  if report_dir:  # matplotlib only when a report is asked for
+    if tier == 'long':
+      from internal.study import report_long
+      report_long.write_report(points, report_dir)
+    else:
+      from internal.study import report_text
+      report_text.write_report(points, report_dir)
   return rows
 
 

@@ -1,0 +1,85 @@
+"""The study's long tier (internal/study/plan.py): its runs' settings, and the resolution scaling
+of RegNeRF's depth smoothness weights checked on the closed-form depth of a tilted plane."""
+import gin
+import numpy as np
+import pytest
+
+from internal import losses
+from internal.study import plan
+
+FOLDERS = {kind: f'/data/{kind}' for kind in plan.SCENE_KINDS}
+
+
+def _config(run, max_steps=1500):
+  return plan.run_config(run, plan.LONG_SCALE, FOLDERS, '/tmp/x', max_steps)
+
+
+def test_the_long_tier_trains_at_the_scale_where_mipnerf_collapses():
+  grid = plan.long_grid()
+  assert [(r.kind, r.knobs.method, r.knobs.seed) for r in grid[:6]] == [
+      ('dtu', m, s) for s in (0, 1) for m in ('mipnerf', 'freenerf', 'regnerf')]
+  assert {r.kind for r in grid} == set(plan.SCENE_KINDS)
+  assert len({r.name for r in grid}) == len(grid)
+  assert plan.LONG_SCALE.res >= 200 and len(plan.LONG_SCALE.eval_fractions) >= 6
+  for run in grid:
+    config = _config(run)
+    assert (config.batch_size, config.max_steps, config.eval_factor) == (512, 1500, 2)
+    assert gin.query_parameter('MipNerfModel.num_samples') == 48
+    assert gin.query_parameter('MLP.net_depth') == 8
+    assert gin.query_parameter('MLP.net_width') == 128
+    assert gin.query_parameter('MLP.net_width_condition') == 64
+    assert config.lr_delay_steps == 512  # The paper config's warm-up at 1500 steps.
+    assert (config.lr_init, config.lr_final) == (2e-3, 2e-5)
+    if run.knobs.method == 'freenerf':
+      assert config.freq_reg and config.freq_reg_end_ratio == 0.9
+      expected = 4 if 'long_occ_range' in run.parts else (10 if run.kind == 'dtu' else 20)
+      assert config.occ_reg_range == expected
+    if run.knobs.method == 'regnerf':
+      scale = (plan.LONG_SCALE.res / plan.PAPER_WIDTH[run.kind]) ** 2
+      assert config.depth_tv_mult == pytest.approx(400 * scale)
+      assert config.depth_tv_mult_final == pytest.approx(0.1 * scale)
+      assert (config.depth_tv_anneal_steps, config.anneal_near_far_steps) == (512, 256)
+      assert config.patch_batch_size * config.patch_size ** 2 == config.batch_size
+
+
+def test_schedule_lengths_follow_the_runs_steps():
+  run = plan.long_grid()[2]  # RegNeRF: every schedule length applies.
+  config = _config(run, max_steps=750)
+  assert (config.lr_delay_steps, config.depth_tv_anneal_steps,
+          config.anneal_near_far_steps) == (256, 256, 128)
+  default = plan.run_config(run, plan.Scale(), FOLDERS, '/tmp/x', 600)
+  assert (default.lr_delay_steps, default.depth_tv_anneal_steps,
+          default.anneal_near_far_steps) == (50, 50, 25)
+
+
+def test_unscaled_regnerf_keeps_the_paper_weights():
+  run = [r for r in plan.default_grid() if 'regnerf_tv' in r.parts][0]
+  config = plan.run_config(run, plan.Scale(), FOLDERS, '/tmp/x', 600)
+  assert (config.depth_tv_mult, config.depth_tv_mult_final) == (400.0, 0.1)
+  scaled = [r for r in plan.default_grid() if 'regnerf' in r.parts and r.kind == 'dtu'][0]
+  config = plan.run_config(scaled, plan.Scale(), FOLDERS, '/tmp/x', 600)
+  assert config.depth_tv_mult == pytest.approx(400 * (48 / 400) ** 2)
+
+
+def _plane_patch_depth(width, patch=8, fov=np.radians(50.0)):
+  """[1, patch, patch] distance along each pixel's unit ray to the plane z = 2 + 0.5 x (camera
+  looking down +z), for the centre patch of a `width`-wide pinhole image: closed form."""
+  focal = width / (2 * np.tan(fov / 2))
+  offsets = np.arange(patch) - patch / 2 + 0.5
+  u, v = np.meshgrid(offsets / focal, offsets / focal, indexing='xy')
+  directions = np.stack([u, v, np.ones_like(u)], -1)
+  directions /= np.linalg.norm(directions, axis=-1, keepdims=True)
+  # Plane n . p = 2 with n = (-0.5, 0, 1): t = 2 / (n . d).
+  t = 2.0 / (directions @ np.array([-0.5, 0.0, 1.0]))
+  return t[None].astype(np.float64)
+
+
+def test_scaled_weights_weigh_the_same_surface_alike_at_every_resolution():
+  """The cause of RegNeRF's collapse at CPU scale: the same surface has a 69x larger depth TV at
+  48 px than at the paper's 400 px, so the paper's weight 400 flattens it 69x harder."""
+  tv = {w: float(np.mean(losses.depth_tv_map(_plane_patch_depth(w)))) for w in (48, 200, 400)}
+  assert tv[48] / tv[400] == pytest.approx((400 / 48) ** 2, rel=0.05)
+  assert tv[200] / tv[400] == pytest.approx(4.0, rel=0.02)
+  for width in (48, 200):
+    weighted = 400 * plan.depth_tv_scale('dtu', width) * tv[width]
+    assert weighted == pytest.approx(400 * tv[400], rel=0.05)
