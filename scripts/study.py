@@ -3,12 +3,12 @@ test views at fixed training times, and writes points.csv, PNG plots and a Markd
 
     python -m scripts.study [--out runs/study] [--tier quick|default|long] [--only PART ...]
         [--background]
-    python -m scripts.study --tier long --out runs/long --background   # about 13 min a run
+    python -m scripts.study --tier long --out runs/long --background   # ~18 min a run
     python -m scripts.study --out runs/study --status
     python -m scripts.study --only baselines   # mip-NeRF, RegNeRF, FreeNeRF on the DTU-like scene
 
-Every run trains for the same training time, its steps planned from a short pilot run of its
-speed class (internal/study/run.py). Resumable: a finished run is skipped, an interrupted one
+Every run trains for the same training time with its schedules on the clock (their length in
+steps from a short pilot run of its speed class: internal/study/run.py). Resumable: a finished run is skipped, an interrupted one
 resumes from its last timed evaluation, and nothing a run wrote is deleted. `--only` trains the
 runs of the named parts (comparisons) only; points.csv and the report always hold every finished
 run of the grid. Part 'baselines' trains mip-NeRF, RegNeRF and FreeNeRF on the DTU-like scene at
@@ -16,9 +16,9 @@ run of the grid. Part 'baselines' trains mip-NeRF, RegNeRF and FreeNeRF on the D
 trains at the scale where few-shot training fails (208 x 156 DTU-like scene, 8 x 128 MLP, 48
 samples, 512 rays per step, the paper's schedule shapes): mip-NeRF, FreeNeRF and RegNeRF, two seeds
 each, on the DTU-like, forward-facing and object scenes in that order; its report plots test PSNR,
-object PSNR and object depth error against training time with the seed spread as a band. `--background`
-detaches the study and logs to OUT/study.log; `--status` prints how far it is. Run it alone on the
-machine: the time axis is wall time.
+object PSNR and object depth error against training time with the seed spread as a band.
+`--background` detaches the study and logs to OUT/study.log; `--status` prints how far it is. Run
+it alone on the machine: the time axis is wall time.
 """
 import argparse
 import os
@@ -37,7 +37,7 @@ def make_parser():
                       help='plots and results.md (default: OUT/report)')
   parser.add_argument('--tier', default='default', choices=plan.TIERS,
                       help="the study's size: quick (tiny runs on tiny scenes, seconds), default "
-                      '(50 s runs on 48 x 36 scenes) or long (13 min runs on 208 x 156 scenes)')
+                      '(50 s runs on 48 x 36 scenes) or long (16 min runs on 208 x 156 scenes)')
   parser.add_argument('--quick', action='store_true', help='the same as --tier quick')
   parser.add_argument('--only', nargs='+', default=None, choices=plan.PARTS, metavar='PART',
                       help='train only the runs of these study parts: ' + ', '.join(plan.PARTS))

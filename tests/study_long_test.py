@@ -38,7 +38,8 @@ def test_the_long_tier_trains_at_the_scale_where_mipnerf_collapses():
       scale = (plan.LONG_SCALE.res / plan.PAPER_WIDTH[run.kind]) ** 2
       assert config.depth_tv_mult == pytest.approx(400 * scale)
       assert config.depth_tv_mult_final == pytest.approx(0.1 * scale)
-      assert (config.depth_tv_anneal_steps, config.anneal_near_far_steps) == (512, 256)
+      near_far = 512 if run.kind == 'llff' else 256  # The configs' own anneal lengths.
+      assert (config.depth_tv_anneal_steps, config.anneal_near_far_steps) == (512, near_far)
       assert config.patch_batch_size * config.patch_size ** 2 == config.batch_size
 
 

@@ -28,10 +28,10 @@ TIERS = ('quick', 'default', 'long')
 # The width the paper trains each kind at (DTU 1600 / 4, LLFF 4032 / 8, Blender 800 / 2): RegNeRF's
 # depth smoothness weights were tuned for its pixel spacing.
 PAPER_WIDTH = {'blender': 400, 'dtu': 400, 'llff': 504}
-# The schedule lengths of the paper configs as fractions of a 1500-step run (the release's
-# 512-step warm-up and depth-smoothness anneal, 256-step sample-space anneal).
-PAPER_WARMUP_FRACTION = 512 / 1500
-PAPER_NEAR_FAR_FRACTION = 256 / 1500
+# The schedule lengths a run stretches with its steps (warm-up, RegNeRF's anneals).
+SCHEDULE_LENGTHS = ('lr_delay_steps', 'depth_tv_anneal_steps', 'anneal_near_far_steps')
+# Their fixed CPU-scale values (RegNeRF's anneals shortened with a 50-step warm-up).
+CPU_SCHEDULE_LENGTHS = (50, 50, 25)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -78,9 +78,9 @@ class Scale:
   mlp_depth: int = 4
   compute_lpips: bool = True
   eval_factor: int = 1  # Test views scored at 1 / eval_factor of the training resolution.
-  # Warm-up and RegNeRF anneal lengths: None, fixed CPU-scale lengths (50 / 50 / 25 steps); a
-  # number, the paper configs' lengths as these fractions of the run's steps.
-  warmup_fraction: Optional[float] = None
+  # SCHEDULE_LENGTHS: None, CPU_SCHEDULE_LENGTHS; a number N, the paper config's lengths as the
+  # same fractions of the run's steps as of N steps (N = 1500: the release run at 1500 steps).
+  schedule_reference_steps: Optional[int] = None
 
 
 # Its first evaluation at a quarter of the budget: at 4 ms a step the pilot's rate is noisy and
@@ -93,9 +93,9 @@ QUICK_BASE = Knobs(num_samples=4, batch_size=64, net_width=8)
 # DTU-like scene at 200 x 150; 208 x 156 here, a multiple of the DTU layout's factor 4): 8 x 128
 # MLP, 48 samples per level, 512 rays per step, the paper's schedule shapes, scored at 6 times on
 # half-resolution test views (4 views, 104 x 78 on DTU).
-LONG_SCALE = Scale(res=208, budget_seconds=780.0, eval_fractions=tuple(i / 6 for i in range(1, 7)),
+LONG_SCALE = Scale(res=208, budget_seconds=960.0, eval_fractions=tuple(i / 6 for i in range(1, 7)),
                    pilot_steps=15, num_test_views=4, blender_train_frames=100, mlp_depth=8,
-                   compute_lpips=False, eval_factor=2, warmup_fraction=PAPER_WARMUP_FRACTION)
+                   compute_lpips=False, eval_factor=2, schedule_reference_steps=1500)
 LONG_BASE = Knobs(num_samples=48, batch_size=512, net_width=128)
 # L_occ's M of the DTU config (10 of 128 samples) scaled to the long tier's 48 samples.
 LONG_OCC_RANGE_SCALED = 4
@@ -248,7 +248,7 @@ def run_bindings(run, scale, data_folder, run_dir):
   """The bindings of a run at the study's scale (applied after its gin files)."""
   k = run.knobs
   bindings = [
-      'Config.factor = 1', f'Config.batch_size = {k.batch_size}', 'Config.lr_delay_steps = 50',
+      'Config.factor = 1', f'Config.batch_size = {k.batch_size}',
       'Config.render_chunk_size = 2048', 'Config.visualize_every = 0', 'Config.print_every = 25',
       'Config.checkpoint_every = 1000000', 'Config.max_checkpoints = 1',
       f'Config.compute_lpips = {scale.compute_lpips}',
@@ -262,16 +262,17 @@ def run_bindings(run, scale, data_folder, run_dir):
   return bindings + _data_bindings(run, scale, data_folder) + _freenerf_bindings(k)
 
 
-def schedule_bindings(scale, max_steps):
-  """The run's length and its warm-up and RegNeRF anneal lengths: fixed CPU-scale ones, or the
-  paper configs' as fractions of max_steps (Scale.warmup_fraction)."""
-  if scale.warmup_fraction is None:  # RegNeRF's anneals shortened with the 50-step warm-up.
-    warmup, near_far = 50, 25
+def schedule_bindings(scale, max_steps, config):
+  """The warm-up and RegNeRF anneal lengths (SCHEDULE_LENGTHS) of a run of max_steps: fixed
+  CPU-scale ones, or `config`'s (the paper config's) stretched by
+  max_steps / Scale.schedule_reference_steps."""
+  if scale.schedule_reference_steps is None:
+    lengths = CPU_SCHEDULE_LENGTHS
   else:
-    warmup = max(1, round(scale.warmup_fraction * max_steps))
-    near_far = max(1, round(PAPER_NEAR_FAR_FRACTION / PAPER_WARMUP_FRACTION * warmup))
-  return [f'Config.max_steps = {max_steps}', f'Config.lr_delay_steps = {warmup}',
-          f'Config.depth_tv_anneal_steps = {warmup}', f'Config.anneal_near_far_steps = {near_far}']
+    stretch = max_steps / scale.schedule_reference_steps
+    lengths = [max(1, round(getattr(config, name) * stretch)) if getattr(config, name) else 0
+               for name in SCHEDULE_LENGTHS]
+  return [f'Config.{name} = {length}' for name, length in zip(SCHEDULE_LENGTHS, lengths)]
 
 
 def depth_tv_scale(kind, width):
@@ -304,12 +305,8 @@ def speed_key(run):
 def run_config(run, scale, folders, run_dir, max_steps, extra=()):
   """The loaded Config of a run of `max_steps` steps: its gin files, its bindings, its schedule
   lengths, RegNeRF's scaled depth smoothness weights, then `extra`."""
-  bindings = (run_bindings(run, scale, folders[run.kind], run_dir)
-              + schedule_bindings(scale, max_steps))
-  config = configs.load_config(config_files(run), bindings)
-  tv = _tv_bindings(run, scale, config)
-  if tv:
-    config = configs.load_config(config_files(run), bindings + tv + list(extra))
-  elif extra:
-    config = configs.load_config(config_files(run), bindings + list(extra))
-  return config
+  bindings = run_bindings(run, scale, folders[run.kind], run_dir) + [
+      f'Config.max_steps = {max_steps}']
+  paper = configs.load_config(config_files(run), bindings)
+  bindings += schedule_bindings(scale, max_steps, paper) + _tv_bindings(run, scale, paper)
+  return configs.load_config(config_files(run), bindings + list(extra))
