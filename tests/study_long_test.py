@@ -30,8 +30,11 @@ def test_the_long_tier_trains_at_the_scale_where_mipnerf_collapses():
     assert gin.query_parameter('MLP.net_width_condition') == 64
     assert config.lr_delay_steps == 512  # The paper config's warm-up at 1500 steps.
     assert (config.lr_init, config.lr_final) == (2e-3, 2e-5)
-    if run.knobs.method == 'freenerf':
-      assert config.freq_reg and config.freq_reg_end_ratio == 0.9
+    if 'long_fixed_ratio' in run.parts:  # The paper's Fig. 2: no L_occ.
+      assert config.freq_reg_mode == 'fixed' and config.occ_reg_mult == 0
+      assert config.freq_reg_fixed_ratio == run.knobs.fixed_ratio
+    elif run.knobs.method == 'freenerf':
+      assert config.freq_reg and config.freq_reg_end_ratio == 0.9 and config.occ_reg_mult == 0.01
       expected = 4 if 'long_occ_range' in run.parts else (10 if run.kind == 'dtu' else 20)
       assert config.occ_reg_range == expected
     if run.knobs.method == 'regnerf':

@@ -23,7 +23,7 @@ BASELINE_METHODS = ('mipnerf', 'regnerf', 'freenerf')  # Part 'baselines', on th
 # The study's parts (comparisons), as default_grid names them.
 PARTS = ('views', 'samples', 'batch', 'width', 'precision', 'occ', 'mask_order', 'regnerf',
          'regnerf_tv', 'reg_length', 'fixed_ratio', 'occ_range', 'seeds', 'baselines', 'long',
-         'long_occ_range')
+         'long_occ_range', 'long_fixed_ratio')
 TIERS = ('quick', 'default', 'long')
 # The width the paper trains each kind at (DTU 1600 / 4, LLFF 4032 / 8, Blender 800 / 2): RegNeRF's
 # depth smoothness weights were tuned for its pixel spacing.
@@ -153,8 +153,11 @@ def default_grid(base=Knobs()):
     _one_knob_comparisons(add, base, kind)
   for ratio in (0.1, 0.3, 0.5, 0.7, 0.9):
     add('reg_length', 'dtu', BASE_VIEWS, reg_end_ratio=ratio)
+  # The paper's Fig. 2: mip-NeRF without L_occ, a fixed share of the bands visible; the scheduled
+  # mask without L_occ (part occ's run) is the reference.
+  add('fixed_ratio', 'dtu', BASE_VIEWS, occ_reg_mult=0.0)
   for ratio in (0.1, 0.25, 0.5, 0.75, 1.0):
-    add('fixed_ratio', 'dtu', BASE_VIEWS, mask_mode='fixed', fixed_ratio=ratio)
+    add('fixed_ratio', 'dtu', BASE_VIEWS, mask_mode='fixed', fixed_ratio=ratio, occ_reg_mult=0.0)
   for kind in kinds:  # M scaled to the share of the ray it has at 128 samples.
     add('occ_range', kind, BASE_VIEWS, occ_reg_range=OCC_RANGE_SCALED[kind])
   for kind in kinds:
@@ -180,7 +183,9 @@ def quick_grid():
 def long_grid(base=LONG_BASE):
   """The long tier, most telling runs first so a partial tier is already useful: mip-NeRF,
   FreeNeRF and RegNeRF on the DTU-like scene (seeds 0 and 1), FreeNeRF with L_occ's M scaled to
-  48 samples, then the same three methods on the forward-facing and object scenes."""
+  48 samples, then the same three methods on the forward-facing and object scenes, then the
+  paper's Fig. 2 on the DTU-like scene (a fixed share of the bands visible, no L_occ; 100 % is
+  mip-NeRF)."""
   runs = []
 
   def add(part, kind, **changes):
@@ -196,6 +201,8 @@ def long_grid(base=LONG_BASE):
     if kind == 'dtu':
       for seed in (0, 1):
         add('long_occ_range', kind, occ_reg_range=LONG_OCC_RANGE_SCALED, seed=seed)
+  for ratio in (0.1, 0.25, 0.5, 0.75):
+    add('long_fixed_ratio', 'dtu', mask_mode='fixed', fixed_ratio=ratio, occ_reg_mult=0.0)
   return runs
 
 

@@ -100,7 +100,7 @@ def pareto_section(runs, out_dir, base, render=False):
 
 def fixed_ratio_section(runs, out_dir, base):
   """Claim 1 (Fig. 2): final PSNR and depth MAE vs the fixed visible-frequency ratio."""
-  title = 'Claim 1: fixed visible-frequency ratio (Fig. 2)'
+  title = 'Claim 1: fixed visible-frequency ratio (Fig. 2; the grid runs it without L_occ)'
   chosen = data.fixed_ratio_runs(runs, base)
   if not any(k[1] is not None for k in chosen):
     return _skip(title, "no rows of part 'fixed_ratio' with mask_mode 'fixed'"), None
