@@ -16,8 +16,10 @@ def _config(run, max_steps=1500):
 
 def test_the_long_tier_trains_at_the_scale_where_mipnerf_collapses():
   grid = plan.long_grid()
-  assert [(r.kind, r.knobs.method, r.knobs.seed) for r in grid[:6]] == [
-      ('dtu', m, s) for s in (0, 1) for m in ('mipnerf', 'freenerf', 'regnerf')]
+  methods = ('mipnerf', 'freenerf', 'regnerf')
+  assert [(r.kind, r.knobs.method, r.knobs.seed, r.parts) for r in grid[:7]] == (
+      [('dtu', m, 0, ('long',)) for m in methods] + [('dtu', 'mipnerf', 0, ('long_noise',))]
+      + [('dtu', m, 1, ('long',)) for m in methods])
   assert {r.kind for r in grid} == set(plan.SCENE_KINDS)
   assert len({r.name for r in grid}) == len(grid)
   assert plan.LONG_SCALE.res >= 200 and len(plan.LONG_SCALE.eval_fractions) >= 6
@@ -30,6 +32,8 @@ def test_the_long_tier_trains_at_the_scale_where_mipnerf_collapses():
     assert gin.query_parameter('MLP.net_width_condition') == 64
     assert config.lr_delay_steps == 512  # The paper config's warm-up at 1500 steps.
     assert (config.lr_init, config.lr_final) == (2e-3, 2e-5)
+    noise = 'level' if 'long_noise' in run.parts else 'sample'  # corrected.gin's, or the release's.
+    assert gin.query_parameter('MipNerfModel.density_noise_scope') == noise
     if 'long_fixed_ratio' in run.parts:  # The paper's Fig. 2: no L_occ.
       assert config.freq_reg_mode == 'fixed' and config.occ_reg_mult == 0
       assert config.freq_reg_fixed_ratio == run.knobs.fixed_ratio

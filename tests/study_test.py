@@ -137,3 +137,17 @@ def test_every_run_config_parses():
     assert (config.freq_reg and config.freq_reg_mode == run.knobs.mask_mode) == (
         run.knobs.method == 'freenerf')
     assert config.method_name in (None, 'mipnerf', 'regnerf')
+
+
+def test_status_names_the_run_in_progress_and_the_time_to_go(tmp_path):
+  out = str(tmp_path)
+  assert study_run.progress_text(out) == f'{out}: no study has started there.'
+  path = os.path.join(out, 'progress.json')
+  study_run.write_json(path, {'runs_done': 0, 'runs_total': 6, 'last_run': None,
+                              'current_run': 'dtu_3v_mipnerf_base', 'elapsed_seconds': 30.0})
+  assert study_run.progress_text(out) == (
+      f'{out}: 0/6 runs done, now training dtu_3v_mipnerf_base, 0.5 min so far.')
+  study_run.write_json(path, {'runs_done': 2, 'runs_total': 6, 'last_run': 'b',
+                              'current_run': 'c', 'elapsed_seconds': 1200.0})
+  assert study_run.progress_text(out) == (
+      f'{out}: 2/6 runs done (last: b), now training c, 20.0 min so far, about 40 min to go.')

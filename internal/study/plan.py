@@ -23,7 +23,7 @@ BASELINE_METHODS = ('mipnerf', 'regnerf', 'freenerf')  # Part 'baselines', on th
 # The study's parts (comparisons), as default_grid names them.
 PARTS = ('views', 'samples', 'batch', 'width', 'precision', 'occ', 'mask_order', 'regnerf',
          'regnerf_tv', 'reg_length', 'fixed_ratio', 'occ_range', 'seeds', 'baselines', 'long',
-         'long_occ_range', 'long_fixed_ratio')
+         'long_noise', 'long_occ_range', 'long_fixed_ratio')
 TIERS = ('quick', 'default', 'long')
 # The width the paper trains each kind at (DTU 1600 / 4, LLFF 4032 / 8, Blender 800 / 2): RegNeRF's
 # depth smoothness weights were tuned for its pixel spacing.
@@ -48,6 +48,8 @@ class Knobs:
   occ_reg_mult: float = 0.01  # FreeNeRF L_occ weight (0: off).
   occ_reg_range: Optional[int] = None  # L_occ's M; None: the paper config's (10 DTU, 20 others,
   #   chosen for 128 samples: at 32 samples it spans 4x the share of each ray).
+  density_noise_scope: Optional[str] = None  # None: corrected.gin's 'sample'; 'level': the
+  #   release's one draw per level and step (MipNerfModel.density_noise_scope).
   tv_resolution_scaled: bool = True  # RegNeRF: depth smoothness weights times
   #   (width / PAPER_WIDTH)^2, so they weigh the same geometry as at the paper's resolution.
   seed: int = 0
@@ -183,7 +185,8 @@ def quick_grid():
 def long_grid(base=LONG_BASE):
   """The long tier, most telling runs first so a partial tier is already useful: mip-NeRF,
   FreeNeRF and RegNeRF on the DTU-like scene (seeds 0 and 1), FreeNeRF with L_occ's M scaled to
-  48 samples, then the same three methods on the forward-facing and object scenes, then the
+  48 samples, mip-NeRF with the release's density noise (after seed 0), then the same three
+  methods on the forward-facing and object scenes, then the
   paper's Fig. 2 on the DTU-like scene (a fixed share of the bands visible, no L_occ; 100 % is
   mip-NeRF)."""
   runs = []
@@ -198,6 +201,8 @@ def long_grid(base=LONG_BASE):
     for seed in (0, 1):
       for method in ('mipnerf', 'freenerf', 'regnerf'):
         add('long', kind, method=method, seed=seed)
+      if kind == 'dtu' and seed == 0:  # Does mip-NeRF collapse with the release's noise?
+        add('long_noise', kind, method='mipnerf', density_noise_scope='level')
     if kind == 'dtu':
       for seed in (0, 1):
         add('long_occ_range', kind, occ_reg_range=LONG_OCC_RANGE_SCALED, seed=seed)
@@ -266,6 +271,8 @@ def run_bindings(run, scale, data_folder, run_dir):
       f"MLP.matmul_dtype = '{k.matmul_dtype}'", f'Config.eval_factor = {scale.eval_factor}',
       # RegNeRF: 8 patches of 8 x 8 rays (the paper's one patch ray per colour ray at 512 rays).
       'Config.patch_batch_size = 8', 'Config.random_pose_pool_size = 2000']
+  if k.density_noise_scope is not None:
+    bindings += [f"MipNerfModel.density_noise_scope = '{k.density_noise_scope}'"]
   return bindings + _data_bindings(run, scale, data_folder) + _freenerf_bindings(k)
 
 

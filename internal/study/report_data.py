@@ -28,7 +28,8 @@ FLOAT_COLUMNS = ('reg_end_ratio', 'fixed_ratio', 'occ_reg_mult', 'budget_seconds
                  'train_seconds', 'compile_seconds', 'ms_per_step', 'psnr', 'ssim', 'lpips',
                  'object_psnr', 'object_ssim', 'depth_mae', 'object_depth_median_rel',
                  'near_weight', 'floater_fraction', 'render_seconds_per_image')
-TEXT_COLUMNS = ('run', 'scene_kind', 'method', 'matmul_dtype', 'mask_mode')
+TEXT_COLUMNS = ('run', 'scene_kind', 'method', 'matmul_dtype', 'mask_mode',
+                'density_noise_scope')
 REQUIRED = ('run', 'parts', 'scene_kind', 'num_views', 'method', 'checkpoint', 'train_seconds',
             'psnr')
 SCENE_ORDER = ('blender', 'dtu', 'llff')

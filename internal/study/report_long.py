@@ -14,7 +14,7 @@ import numpy as np
 from internal.study import report_data as data
 from internal.study import report_plots as plots
 
-LONG_PARTS = ('long', 'long_occ_range', 'long_fixed_ratio')
+LONG_PARTS = ('long', 'long_noise', 'long_occ_range', 'long_fixed_ratio')
 # The panels of the figure: column, axis label.
 PANELS = (('psnr', 'test PSNR (dB)'), ('object_psnr', 'object PSNR (dB)'),
           ('object_depth_median_rel', 'object depth error (median rel.)'))
@@ -24,6 +24,8 @@ def variant(run):
   """The curve a run belongs to: its method, FreeNeRF with a changed L_occ M or a fixed mask
   apart."""
   method = run['method']
+  if run.get('density_noise_scope') == 'level':
+    return f'{method} release noise'
   if method == 'freenerf' and 'long_occ_range' in run['parts']:
     return f"freenerf M={run['occ_reg_range']}"
   if method == 'freenerf' and 'long_fixed_ratio' in run['parts']:

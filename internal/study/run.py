@@ -33,10 +33,9 @@ from internal.synthetic import writers
 PILOT_INTERVAL = 5  # Steps per timed interval of a pilot run.
 COLUMNS = ('run', 'seed', 'parts', 'scene_kind', 'num_views', 'method', 'num_samples',
            'batch_size', 'net_width', 'matmul_dtype', 'reg_end_ratio', 'mask_mode', 'fixed_ratio',
-           'occ_reg_mult', 'occ_reg_range', 'tv_resolution_scaled', 'budget_seconds', 'max_steps',
-           'checkpoint', 'final',
-           'train_seconds', 'step', 'compile_seconds', 'ms_per_step', 'psnr', 'ssim', 'lpips',
-           'object_psnr', 'object_ssim', 'depth_mae', 'object_depth_median_rel', 'near_weight',
+           'occ_reg_mult', 'occ_reg_range', 'density_noise_scope', 'tv_resolution_scaled',
+           'budget_seconds', 'max_steps', 'checkpoint', 'final', 'train_seconds', 'step',
+           'compile_seconds', 'ms_per_step', 'psnr', 'ssim', 'lpips', 'object_psnr', 'object_ssim', 'depth_mae', 'object_depth_median_rel', 'near_weight',
            'floater_fraction', 'render_seconds_per_image')
 # Metrics a timed evaluation may lack (LPIPS off, no masks, no true depth): empty cells.
 OPTIONAL_METRICS = ('lpips', 'object_psnr', 'object_ssim', 'depth_mae', 'object_depth_median_rel',
@@ -114,6 +113,7 @@ def _settings_cells(run):
       'fixed_ratio': k.fixed_ratio if freenerf and k.mask_mode == 'fixed' else '',
       'occ_reg_mult': k.occ_reg_mult if freenerf else 0.0,
       'occ_reg_range': k.occ_reg_range if freenerf and k.occ_reg_range is not None else '',
+      'density_noise_scope': k.density_noise_scope or '',
       'tv_resolution_scaled': k.tv_resolution_scaled if k.method == 'regnerf' else ''}
 
 
@@ -209,15 +209,21 @@ def study(out, tier='default', report_dir=None, only=None, scale_and_grid=None):
   progress_path = os.path.join(out, 'progress.json')
   began = time.time()
   previous = read_json(progress_path, {}).get('elapsed_seconds', 0.0)
+  def progress(done, last, current):
+    write_json(progress_path, {
+        'runs_done': done, 'runs_total': len(todo), 'last_run': last, 'current_run': current,
+        'elapsed_seconds': previous + time.time() - began, 'machine': machine(),
+        'scale': dataclasses.asdict(scale), 'tier': tier})
+
   with tqdm.tqdm(total=len(todo), desc='study', unit='run', dynamic_ncols=True) as bar:
+    last = None
     for index, run in enumerate(todo):
       bar.set_postfix_str(run.name)
+      progress(index, last, run.name)
       train_run(run, scale, folders, out, pilots)
       bar.update(1)
-      write_json(progress_path, {
-          'runs_done': index + 1, 'runs_total': len(todo), 'last_run': run.name,
-          'elapsed_seconds': previous + time.time() - began, 'machine': machine(),
-          'scale': dataclasses.asdict(scale), 'tier': tier})
+      last = run.name
+      progress(index + 1, last, None)
   rows = finished_rows(grid, out)
   points = os.path.join(out, 'points.csv')
   write_points(rows, points)
@@ -237,6 +243,11 @@ def progress_text(out):
   if progress is None:
     return f'{out}: no study has started there.'
   done, total, elapsed = progress['runs_done'], progress['runs_total'], progress['elapsed_seconds']
-  eta = elapsed / done * (total - done)
-  return (f"{out}: {done}/{total} runs done (last: {progress['last_run']}), "
-          f'{elapsed / 60:.1f} min so far, about {eta / 60:.0f} min to go.')
+  now = f", now training {progress['current_run']}" if progress.get('current_run') else ''
+  line = f'{out}: {done}/{total} runs done'
+  if progress.get('last_run'):
+    line += f" (last: {progress['last_run']})"
+  line += f'{now}, {elapsed / 60:.1f} min so far'
+  if done and done < total:
+    line += f', about {elapsed / done * (total - done) / 60:.0f} min to go'
+  return line + '.'
