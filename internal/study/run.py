@@ -35,7 +35,8 @@ COLUMNS = ('run', 'seed', 'parts', 'scene_kind', 'num_views', 'method', 'num_sam
            'batch_size', 'net_width', 'matmul_dtype', 'reg_end_ratio', 'mask_mode', 'fixed_ratio',
            'occ_reg_mult', 'occ_reg_range', 'density_noise_scope', 'tv_resolution_scaled',
            'budget_seconds', 'max_steps', 'checkpoint', 'final', 'train_seconds', 'step',
-           'compile_seconds', 'ms_per_step', 'psnr', 'ssim', 'lpips', 'object_psnr', 'object_ssim', 'depth_mae', 'object_depth_median_rel', 'near_weight',
+           'compile_seconds', 'ms_per_step', 'psnr', 'ssim', 'lpips', 'object_psnr',
+           'object_ssim', 'depth_mae', 'object_depth_median_rel', 'near_weight',
            'floater_fraction', 'render_seconds_per_image')
 # Metrics a timed evaluation may lack (LPIPS off, no masks, no true depth): empty cells.
 OPTIONAL_METRICS = ('lpips', 'object_psnr', 'object_ssim', 'depth_mae', 'object_depth_median_rel',
