@@ -16,10 +16,15 @@ def _config(run, max_steps=1500):
 
 def test_the_long_tier_trains_at_the_scale_where_mipnerf_collapses():
   grid = plan.long_grid()
-  methods = ('mipnerf', 'freenerf', 'regnerf')
-  assert [(r.kind, r.knobs.method, r.knobs.seed, r.parts) for r in grid[:7]] == (
-      [('dtu', m, 0, ('long',)) for m in methods] + [('dtu', 'mipnerf', 0, ('long_noise',))]
-      + [('dtu', m, 1, ('long',)) for m in methods])
+  assert [(r.kind, r.knobs.method, r.knobs.seed, r.parts[0]) for r in grid[:9]] == [
+      ('dtu', 'mipnerf', 0, 'long'), ('dtu', 'freenerf', 0, 'long'), ('dtu', 'regnerf', 0, 'long'),
+      ('dtu', 'mipnerf', 0, 'long_noise'), ('dtu', 'mipnerf', 1, 'long'),
+      ('dtu', 'freenerf', 1, 'long'), ('dtu', 'freenerf', 0, 'long_occ_range'),
+      ('dtu', 'regnerf', 1, 'long'), ('dtu', 'freenerf', 1, 'long_occ_range')]
+  for kind in plan.SCENE_KINDS:  # Every scene: the three methods, two seeds each.
+    assert sorted((r.knobs.method, r.knobs.seed) for r in grid
+                  if r.kind == kind and r.parts == ('long',)) == sorted(
+                      (m, s) for m in ('mipnerf', 'freenerf', 'regnerf') for s in (0, 1))
   assert {r.kind for r in grid} == set(plan.SCENE_KINDS)
   assert len({r.name for r in grid}) == len(grid)
   assert plan.LONG_SCALE.res >= 200 and len(plan.LONG_SCALE.eval_fractions) >= 6

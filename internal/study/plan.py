@@ -183,10 +183,10 @@ def quick_grid():
 
 
 def long_grid(base=LONG_BASE):
-  """The long tier, most telling runs first so a partial tier is already useful: mip-NeRF,
-  FreeNeRF and RegNeRF on the DTU-like scene (seeds 0 and 1), FreeNeRF with L_occ's M scaled to
-  48 samples, mip-NeRF with the release's density noise (after seed 0), then the same three
-  methods on the forward-facing and object scenes, then the
+  """The long tier, most telling runs first so a partial tier is already useful. On the DTU-like
+  scene: the three methods (seed 0), mip-NeRF with the release's density noise, mip-NeRF and
+  FreeNeRF seed 1, FreeNeRF with L_occ's M scaled to 48 samples, RegNeRF seed 1, the scaled M
+  seed 1; then the three methods (two seeds) on the forward-facing and object scenes; then the
   paper's Fig. 2 on the DTU-like scene (a fixed share of the bands visible, no L_occ; 100 % is
   mip-NeRF)."""
   runs = []
@@ -197,15 +197,18 @@ def long_grid(base=LONG_BASE):
     runs.append(Run(f'{kind}_{BASE_VIEWS}v_{knobs.method}_{label}', kind,
                     BASE_VIEWS, knobs, (part,)))
 
-  for kind in ('dtu', 'llff', 'blender'):
+  for method in ('mipnerf', 'freenerf', 'regnerf'):
+    add('long', 'dtu', method=method)
+  add('long_noise', 'dtu', method='mipnerf', density_noise_scope='level')
+  add('long', 'dtu', method='mipnerf', seed=1)
+  add('long', 'dtu', method='freenerf', seed=1)
+  add('long_occ_range', 'dtu', occ_reg_range=LONG_OCC_RANGE_SCALED)
+  add('long', 'dtu', method='regnerf', seed=1)
+  add('long_occ_range', 'dtu', occ_reg_range=LONG_OCC_RANGE_SCALED, seed=1)
+  for kind in ('llff', 'blender'):
     for seed in (0, 1):
       for method in ('mipnerf', 'freenerf', 'regnerf'):
         add('long', kind, method=method, seed=seed)
-      if kind == 'dtu' and seed == 0:  # Does mip-NeRF collapse with the release's noise?
-        add('long_noise', kind, method='mipnerf', density_noise_scope='level')
-    if kind == 'dtu':
-      for seed in (0, 1):
-        add('long_occ_range', kind, occ_reg_range=LONG_OCC_RANGE_SCALED, seed=seed)
   for ratio in (0.1, 0.25, 0.5, 0.75):
     add('long_fixed_ratio', 'dtu', mask_mode='fixed', fixed_ratio=ratio, occ_reg_mult=0.0)
   return runs
