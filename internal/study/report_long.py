@@ -84,7 +84,7 @@ def figure(groups, out_dir):
         color = plots.METHOD_COLORS.get(name.split(' ')[0])
         style = '--' if ' ' in name else '-'
         ax.plot(seconds / 60, mean, style, color=color, marker='o', markersize=3,
-                label=f'{variant_name(name)}, {len(seed_runs)} seeds')
+                label=f"{variant_name(name)}, {len(seed_runs)} seed{'s' * (len(seed_runs) > 1)}")
         ax.fill_between(seconds / 60, low, high, color=color, alpha=0.2, linewidth=0)
       plots.style_axes(ax, f'{kind}, 3 views', 'training time (min)', label, legend=False)
   handles, labels = axes[0][0].get_legend_handles_labels()
