@@ -8,8 +8,9 @@ test views at fixed training times, and writes points.csv, PNG plots and a Markd
     python -m scripts.study --only baselines   # mip-NeRF, RegNeRF, FreeNeRF on the DTU-like scene
 
 Every run trains for the same training time with its schedules on the clock (their length in
-steps from a short pilot run of its speed class: internal/study/run.py). Resumable: a finished run is skipped, an interrupted one
-resumes from its last timed evaluation, and nothing a run wrote is deleted. `--only` trains the
+steps from a short pilot run of its speed class: internal/study/run.py). Resumable: a finished
+run is skipped, an interrupted one resumes from its last timed evaluation, and nothing a run
+wrote is deleted. `--only` trains the
 runs of the named parts (comparisons) only; points.csv and the report always hold every finished
 run of the grid. Part 'baselines' trains mip-NeRF, RegNeRF and FreeNeRF on the DTU-like scene at
 3 views and prints their table (full-image and object PSNR / SSIM, depth MAE). Tier 'long'
