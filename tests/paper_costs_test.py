@@ -70,13 +70,16 @@ def test_a_shrunken_regnerf_step_is_measured():
 def test_projection_multiplies_steps_and_shares_measurements(monkeypatch):
   calls = []
 
-  def fake_child(name, steps):
-    calls.append(name)
+  def fake_child(name, steps, extra_bindings):
+    calls.append((name, tuple(extra_bindings)))
     return {'config': name, 'step_s': 2.0}
   monkeypatch.setattr(paper_costs, '_child', fake_child)
   rows = paper_costs.projected(['dtu_3_freenerf', 'dtu_3_mipnerf', 'dtu_6_regnerf'], steps=1,
-                               gpu_tflops=10.0, progress=lambda m: None)
-  assert calls == ['dtu_3_freenerf', 'dtu_6_regnerf']  # mip-NeRF shares FreeNeRF's step
+                               gpu_tflops=10.0, progress=lambda m: None,
+                               extra_bindings=['Config.batch_size = 64'])
+  # mip-NeRF shares FreeNeRF's step; the extra bindings reach every measurement.
+  assert calls == [('dtu_3_freenerf', ('Config.batch_size = 64',)),
+                   ('dtu_6_regnerf', ('Config.batch_size = 64',))]
   by = {r['config']: r for r in rows}
   assert by['dtu_3_mipnerf']['measured_as'] == 'dtu_3_freenerf'
   assert by['dtu_3_freenerf']['run_h'] == pytest.approx(43945 * 2.0 / 3600)
