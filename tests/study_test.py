@@ -107,7 +107,8 @@ def test_the_default_grid_covers_every_part_once_per_setting():
   names = [run.name for run in grid]
   assert len(names) == len(set(names))
   parts = {part for run in grid for part in run.parts}
-  assert parts == set(plan.PARTS)
+  long_parts = {part for run in plan.long_grid() for part in run.parts}
+  assert not parts & long_parts and parts | long_parts == set(plan.PARTS)
   base = {run.name: run for run in grid}['dtu_3v_freenerf']
   assert base.knobs == plan.Knobs()
   assert {'views', 'samples', 'seeds', 'baselines'} <= set(base.parts)
