@@ -14,7 +14,6 @@ refuses to run without a GPU unless --allow_cpu.
 """
 import argparse
 import dataclasses
-import json
 import os
 import sys
 
@@ -58,8 +57,7 @@ def scale_and_grid(minutes, tiny):
 
 def write_step_times(out, configs, steps, machine, extra_bindings=()):
   rows = paper_costs.projected(configs, steps, extra_bindings=extra_bindings)
-  with open(os.path.join(out, 'step_times.json'), 'w') as f:
-    json.dump({'machine': machine, 'rows': rows}, f, indent=1)
+  study_run.write_json(os.path.join(out, 'step_times.json'), {'machine': machine, 'rows': rows})
   with open(os.path.join(out, 'step_times.md'), 'w') as f:
     f.write(paper_costs.markdown(rows, machine))
   return rows

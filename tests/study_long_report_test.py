@@ -3,7 +3,6 @@ import csv
 import os
 
 import numpy as np
-import pytest
 
 from internal.study import report_data
 from internal.study import report_long
@@ -75,8 +74,8 @@ def test_no_finished_run_is_said_plainly(tmp_path):
   assert 'No long-tier run has finished yet.' in open(paths[0]).read()
 
 
-@pytest.mark.parametrize('missing', ['object_psnr'])
-def test_a_missing_metric_leaves_a_dash(missing):
+def test_a_missing_metric_leaves_a_dash():
+  missing = 'object_psnr'
   rows = [dict(r, **{missing: ''}) for r in _rows('m', 'mipnerf', 0, [10, 9])]
   runs = report_data.group_runs([report_data.parse_row(r) for r in rows])
   groups = report_long.seed_groups(runs)

@@ -33,10 +33,15 @@ def _save(fig, out_dir, name):
   return path
 
 
+def _points(run):
+  """(train seconds, PSNR) of each of a run's evaluations that has both."""
+  return [(e['train_seconds'], e['psnr']) for e in run['evals']
+          if data.finite(e['train_seconds']) and data.finite(e['psnr'])]
+
+
 def _curve(ax, run, **style):
   """PSNR vs train seconds of one run, a marker at each eval checkpoint."""
-  points = [(e['train_seconds'], e['psnr']) for e in run['evals']
-            if data.finite(e['train_seconds']) and data.finite(e['psnr'])]
+  points = _points(run)
   if points:
     xs, ys = zip(*points)
     ax.plot(xs, ys, marker='o', markersize=3, linewidth=1.2, **style)
@@ -91,8 +96,7 @@ def quality_vs_time(chosen, out_dir):
 def _noise_band(ax, run, noise):
   """The base run's PSNR curve +- `noise` (the seeds' final-PSNR spread) as a grey band: a knob's
   curve inside it is not told apart from seed noise."""
-  points = [(e['train_seconds'], e['psnr']) for e in run['evals']
-            if data.finite(e['train_seconds']) and data.finite(e['psnr'])]
+  points = _points(run)
   if points and noise:
     xs, ys = (np.array(v) for v in zip(*points))
     ax.fill_between(xs, ys - noise, ys + noise, color='0.5', alpha=0.15, linewidth=0,
