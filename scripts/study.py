@@ -16,8 +16,10 @@ run of the grid. Part 'baselines' trains mip-NeRF, RegNeRF and FreeNeRF on the D
 3 views and prints their table (full-image and object PSNR / SSIM, depth MAE). Tier 'long'
 trains at the scale where few-shot training fails (208 x 156 DTU-like scene, 8 x 128 MLP, 48
 samples, 512 rays per step, the paper's schedule shapes): mip-NeRF, FreeNeRF and RegNeRF, two seeds
-each, on the DTU-like, forward-facing and object scenes in that order; its report plots test PSNR,
-object PSNR and object depth error against training time with the seed spread as a band.
+each, on the DTU-like scene, then FreeNeRF with one knob changed (part long_knobs: 96 samples,
+width 256, bfloat16) and the paper's Fig. 2 (part long_fixed_ratio), then the three methods on the
+forward-facing and object scenes; its report plots test PSNR, object PSNR and object depth error
+against training time with the seed spread as a band, and tables what each knob buys.
 `--background` detaches the study and logs to OUT/study.log; `--status` prints how far it is. Run
 it alone on the machine: the time axis is wall time.
 """

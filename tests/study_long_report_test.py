@@ -3,21 +3,24 @@ import csv
 import os
 
 import numpy as np
+import pytest
 
 from internal.study import report_data
 from internal.study import report_long
 from internal.study import run as study_run
 
 
-def _rows(name, method, seed, psnrs, parts='long', occ_reg_range=''):
+def _rows(name, method, seed, psnrs, parts='long', occ_reg_range='', **settings):
   """One long-tier run's rows: evaluations at 130, 260 ... s with the given test PSNRs."""
   rows = []
+  settings = dict(dict(num_samples=48, net_width=128, matmul_dtype='float32'), **settings)
   for i, psnr in enumerate(psnrs):
     rows.append(dict(run=name, seed=seed, parts=parts, scene_kind='dtu', num_views=3,
                      method=method, occ_reg_range=occ_reg_range, checkpoint=i,
                      final=int(i == len(psnrs) - 1), train_seconds=130.0 * (i + 1) + seed,
                      step=100 * (i + 1), ms_per_step=650.0 + seed, psnr=psnr,
-                     object_psnr=psnr - 4, object_depth_median_rel=0.5 - psnr / 100))
+                     object_psnr=psnr - 4, object_depth_median_rel=0.5 - psnr / 100,
+                     **settings))
   return rows
 
 
@@ -34,6 +37,12 @@ ROWS = (_rows('mip0', 'mipnerf', 0, [10, 9, 8, 8]) + _rows('mip1', 'mipnerf', 1,
                                                                   [10, 12, 14, 16])
         + _rows('freeM', 'freenerf', 0, [10, 11, 12, 13], 'long_occ_range', 4)
         + _rows('other', 'freenerf', 0, [30, 30], 'views'))
+KNOB_ROWS = (_rows('samples', 'freenerf', 0, [9, 11, 12, 13.5], 'long_knobs', num_samples=96)
+             + _rows('bf16', 'freenerf', 0, [10, 12, 13, 14.25], 'long_knobs',
+                     matmul_dtype='bfloat16'))
+RATIO_ROWS = [dict(r, mask_mode='fixed', fixed_ratio=ratio, occ_reg_mult=0.0)
+              for ratio, psnrs in ((0.75, [10, 9.5]), (0.1, [10, 11]))
+              for r in _rows(f'fixed{ratio}', 'freenerf', 0, psnrs, 'long_fixed_ratio')]
 
 
 def test_curves_are_seed_means_with_their_range():
@@ -58,13 +67,57 @@ def test_the_table_gives_final_and_half_budget_values_per_seed():
   assert rows['mip-NeRF'][5] == '8.50 (8.00 / 9.00)'
 
 
+def test_the_knob_table_gives_each_knobs_gain_over_freenerf_seed_0_in_the_same_time():
+  runs = report_data.group_runs([report_data.parse_row(r) for r in ROWS + KNOB_ROWS])
+  rows, base = report_long.knob_table(runs)
+  assert base['run'] == 'free0'
+  assert [r[0] for r in rows] == ['FreeNeRF seed 0, 9 min', 'the same run at 4 min',
+                                  '96 samples', 'bfloat16 matmuls']
+  assert rows[0][3:5] == ['14.00', '+0.00']
+  assert rows[1][1] == '200' and rows[1][3:5] == ['12.00', '-2.00']  # Checkpoint 1 of free0.
+  assert rows[2][3:5] == ['13.50', '-0.50'] and rows[3][3:5] == ['14.25', '+0.25']
+  assert rows[3][5] == '10.25'  # Object PSNR of the bfloat16 run (PSNR - 4).
+  # Knob runs never join FreeNeRF's seed curves.
+  assert len(report_long.seed_groups(runs)[('dtu', 'freenerf')]) == 2
+
+
+def test_a_knob_run_that_changes_no_long_knob_is_refused():
+  runs = report_data.group_runs([report_data.parse_row(r) for r in
+                                 _rows('odd', 'freenerf', 0, [10], 'long_knobs')])
+  with pytest.raises(ValueError, match='odd'):
+    report_long.knob_label(runs[0])
+
+
+def test_the_fixed_ratio_table_puts_mipnerf_at_full_visibility():
+  runs = report_data.group_runs([report_data.parse_row(r) for r in ROWS + RATIO_ROWS])
+  rows = report_long.fixed_ratio_table(runs)
+  assert [r[0] for r in rows] == ['10%', '75%', '100 % (mip-NeRF)']
+  assert rows[0][1:4] == [1, '200', '11.00'] and rows[1][3] == '9.50'
+  assert rows[2][1:4] == [2, '400 (400 / 400)', '8.50 (8.00 / 9.00)']
+  # Fixed-mask runs stay out of the method curves.
+  assert set(report_long.seed_groups(runs)) == {('dtu', 'mipnerf'), ('dtu', 'freenerf'),
+                                                ('dtu', 'freenerf M=4')}
+
+
 def test_the_report_is_written(tmp_path):
+  paths = report_long.write_report(
+      _write(ROWS + KNOB_ROWS + RATIO_ROWS, str(tmp_path / 'points.csv')),
+      str(tmp_path / 'report'))
+  assert [os.path.basename(p) for p in paths] == ['long_tier.png', 'long_knobs.png',
+                                                  'long_fixed_ratio.png', 'results.md']
+  assert all(os.path.getsize(p) > 10_000 for p in paths[:3])
+  text = open(paths[-1]).read()
+  assert '| dtu | FreeNeRF | 2 |' in text and 'other' not in text
+  assert '| bfloat16 matmuls | 400 | 650 | 14.25 | +0.25 |' in text
+  assert '| 100 % (mip-NeRF) | 2 |' in text
+
+
+def test_without_knob_or_fixed_ratio_runs_their_sections_are_left_out(tmp_path):
   paths = report_long.write_report(_write(ROWS, str(tmp_path / 'points.csv')),
                                    str(tmp_path / 'report'))
   assert [os.path.basename(p) for p in paths] == ['long_tier.png', 'results.md']
-  assert os.path.getsize(paths[0]) > 10_000
-  text = open(paths[1]).read()
-  assert '| dtu | FreeNeRF | 2 |' in text and 'other' not in text
+  text = open(paths[-1]).read()
+  assert '## What one knob buys' not in text and "## The paper's Fig. 2" not in text
 
 
 def test_no_finished_run_is_said_plainly(tmp_path):

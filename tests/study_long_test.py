@@ -1,5 +1,7 @@
 """The study's long tier (internal/study/plan.py): its runs' settings, and the resolution scaling
 of RegNeRF's depth smoothness weights checked on the closed-form depth of a tilted plane."""
+import dataclasses
+
 import gin
 import numpy as np
 import pytest
@@ -31,10 +33,11 @@ def test_the_long_tier_trains_at_the_scale_where_mipnerf_collapses():
   for run in grid:
     config = _config(run)
     assert (config.batch_size, config.max_steps, config.eval_factor) == (512, 1500, 2)
-    assert gin.query_parameter('MipNerfModel.num_samples') == 48
+    assert gin.query_parameter('MipNerfModel.num_samples') == run.knobs.num_samples
     assert gin.query_parameter('MLP.net_depth') == 8
-    assert gin.query_parameter('MLP.net_width') == 128
-    assert gin.query_parameter('MLP.net_width_condition') == 64
+    assert gin.query_parameter('MLP.net_width') == run.knobs.net_width
+    assert gin.query_parameter('MLP.net_width_condition') == run.knobs.net_width // 2
+    assert gin.query_parameter('MLP.matmul_dtype') == run.knobs.matmul_dtype
     assert config.lr_delay_steps == 512  # The paper config's warm-up at 1500 steps.
     assert (config.lr_init, config.lr_final) == (2e-3, 2e-5)
     noise = 'level' if 'long_noise' in run.parts else 'sample'  # corrected.gin's, or the release's.
@@ -53,6 +56,20 @@ def test_the_long_tier_trains_at_the_scale_where_mipnerf_collapses():
       near_far = 512 if run.kind == 'llff' else 256  # The configs' own anneal lengths.
       assert (config.depth_tv_anneal_steps, config.anneal_near_far_steps) == (512, near_far)
       assert config.patch_batch_size * config.patch_size ** 2 == config.batch_size
+
+
+def test_each_knob_run_changes_one_knob_of_freenerf_and_comes_before_the_other_scenes():
+  grid = plan.long_grid()
+  knob_runs = [r for r in grid if r.parts == ('long_knobs',)]
+  assert len(knob_runs) == len(plan.LONG_KNOBS)
+  for run, (field, value) in zip(knob_runs, plan.LONG_KNOBS):
+    assert run.kind == 'dtu' and run.knobs == dataclasses.replace(plan.LONG_BASE, **{field: value})
+  assert plan.LONG_BASE.method == 'freenerf' and plan.LONG_BASE.seed == 0
+  assert {('num_samples', 96), ('net_width', 256), ('matmul_dtype', 'bfloat16')} == set(
+      plan.LONG_KNOBS)  # Twice the samples, twice the width, bfloat16: what the issue asks.
+  first_other_scene = min(i for i, r in enumerate(grid) if r.kind != 'dtu')
+  assert all(i < first_other_scene for i, r in enumerate(grid)
+             if r.parts[0] in ('long_knobs', 'long_fixed_ratio'))
 
 
 def test_schedule_lengths_follow_the_runs_steps():

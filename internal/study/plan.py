@@ -23,7 +23,7 @@ BASELINE_METHODS = ('mipnerf', 'regnerf', 'freenerf')  # Part 'baselines', on th
 # The study's parts (comparisons), as default_grid names them.
 PARTS = ('views', 'samples', 'batch', 'width', 'precision', 'occ', 'mask_order', 'regnerf',
          'regnerf_tv', 'reg_length', 'fixed_ratio', 'occ_range', 'seeds', 'baselines', 'long',
-         'long_noise', 'long_occ_range', 'long_fixed_ratio')
+         'long_noise', 'long_occ_range', 'long_knobs', 'long_fixed_ratio')
 TIERS = ('quick', 'default', 'long')
 # The width the paper trains each kind at (DTU 1600 / 4, LLFF 4032 / 8, Blender 800 / 2): RegNeRF's
 # depth smoothness weights were tuned for its pixel spacing.
@@ -101,6 +101,9 @@ LONG_SCALE = Scale(res=208, budget_seconds=960.0, eval_fractions=tuple(i / 6 for
 LONG_BASE = Knobs(num_samples=48, batch_size=512, net_width=128)
 # L_occ's M of the DTU config (10 of 128 samples) scaled to the long tier's 48 samples.
 LONG_OCC_RANGE_SCALED = 4
+# What one knob of FreeNeRF buys at the long tier in the same 16 min: twice the samples, twice
+# the width, bfloat16 matrix products (each against FreeNeRF seed 0 at LONG_BASE).
+LONG_KNOBS = (('num_samples', 96), ('net_width', 256), ('matmul_dtype', 'bfloat16'))
 
 
 def _label(knobs, base):
@@ -186,9 +189,9 @@ def long_grid(base=LONG_BASE):
   """The long tier, most telling runs first so a partial tier is already useful. On the DTU-like
   scene: the three methods (seed 0), mip-NeRF with the release's density noise, mip-NeRF and
   FreeNeRF seed 1, FreeNeRF with L_occ's M scaled to 48 samples, RegNeRF seed 1, the scaled M
-  seed 1; then the three methods (two seeds) on the forward-facing and object scenes; then the
-  paper's Fig. 2 on the DTU-like scene (a fixed share of the bands visible, no L_occ; 100 % is
-  mip-NeRF)."""
+  seed 1; then what one knob of FreeNeRF seed 0 buys (LONG_KNOBS); then the paper's Fig. 2 on
+  the DTU-like scene (a fixed share of the bands visible, no L_occ; 100 % is mip-NeRF); then the
+  three methods (two seeds) on the forward-facing and object scenes."""
   runs = []
 
   def add(part, kind, **changes):
@@ -205,12 +208,14 @@ def long_grid(base=LONG_BASE):
   add('long_occ_range', 'dtu', occ_reg_range=LONG_OCC_RANGE_SCALED)
   add('long', 'dtu', method='regnerf', seed=1)
   add('long_occ_range', 'dtu', occ_reg_range=LONG_OCC_RANGE_SCALED, seed=1)
+  for field, value in LONG_KNOBS:
+    add('long_knobs', 'dtu', **{field: value})
+  for ratio in (0.1, 0.25, 0.5, 0.75):
+    add('long_fixed_ratio', 'dtu', mask_mode='fixed', fixed_ratio=ratio, occ_reg_mult=0.0)
   for kind in ('llff', 'blender'):
     for seed in (0, 1):
       for method in ('mipnerf', 'freenerf', 'regnerf'):
         add('long', kind, method=method, seed=seed)
-  for ratio in (0.1, 0.25, 0.5, 0.75):
-    add('long_fixed_ratio', 'dtu', mask_mode='fixed', fixed_ratio=ratio, occ_reg_mult=0.0)
   return runs
 
 

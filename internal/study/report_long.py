@@ -11,25 +11,26 @@ import os
 
 import numpy as np
 
+from internal.study import plan
 from internal.study import report_data as data
 from internal.study import report_plots as plots
 
-LONG_PARTS = ('long', 'long_noise', 'long_occ_range', 'long_fixed_ratio')
+LONG_PARTS = ('long', 'long_noise', 'long_occ_range')  # The curves of the main figure.
+# How the knob table names a LONG_KNOBS run.
+KNOB_NAMES = {'num_samples': '{} samples', 'net_width': 'width {}', 'matmul_dtype': '{} matmuls'}
 # The panels of the figure: column, axis label.
 PANELS = (('psnr', 'test PSNR (dB)'), ('object_psnr', 'object PSNR (dB)'),
           ('object_depth_median_rel', 'object depth error (median rel.)'))
 
 
 def variant(run):
-  """The curve a run belongs to: its method, FreeNeRF with a changed L_occ M or a fixed mask
-  apart."""
+  """The curve a run belongs to: its method, the release's density noise or FreeNeRF with a
+  changed L_occ M apart."""
   method = run['method']
   if run.get('density_noise_scope') == 'level':
     return f'{method} release noise'
   if method == 'freenerf' and 'long_occ_range' in run['parts']:
     return f"freenerf M={run['occ_reg_range']}"
-  if method == 'freenerf' and 'long_fixed_ratio' in run['parts']:
-    return f"freenerf fixed {run['fixed_ratio']:.0%}, no L_occ"
   return method
 
 
@@ -133,9 +134,131 @@ def _half(run):
   return min(run['evals'], key=lambda e: abs(e['train_seconds'] - target))
 
 
+def knob_label(run):
+  """'96 samples', 'width 256', 'bfloat16 matmuls': the LONG_KNOBS setting a run changes."""
+  for field, value in plan.LONG_KNOBS:
+    if data.same(run.get(field), value):
+      return KNOB_NAMES[field].format(value)
+  raise ValueError(f"run {run['run']} changes none of the long tier's knobs {plan.LONG_KNOBS}")
+
+
+def knob_table(runs):
+  """What one knob buys on the DTU-like scene, against FreeNeRF seed 0 in the same time.
+
+  Returns:
+    (rows, base): rows of [setting, steps, ms per step, then per PANELS column its final value
+    and, for PSNR, the gain over the base run], the base's own row and its half-time row first;
+    base is FreeNeRF seed 0's run (None: not finished, and no rows).
+  """
+  seeds = seed_groups(runs).get(('dtu', 'freenerf'), [])
+  base = next((r for r in seeds if (r['seed'] or 0) == 0), None)
+  if base is None:
+    return [], None
+
+  def row(label, values):
+    cells = [label, f"{values['step']:.0f}", f"{values['ms_per_step']:.0f}"]
+    for key, _ in PANELS:
+      value = values.get(key)
+      cells.append(format(value, data.FORMATS[key][1]) if data.finite(value) else '–')
+      if key == 'psnr':
+        gain = value - base['psnr'] if data.finite(value) and data.finite(base['psnr']) else None
+        cells.append('–' if gain is None else f'{gain:+.2f}')
+    return cells
+
+  half = dict(_half(base))
+  half.setdefault('ms_per_step', base['ms_per_step'])
+  minutes = lambda r: f"{r['train_seconds'] / 60:.0f} min"
+  rows = [row(f'FreeNeRF seed 0, {minutes(base)}', base),
+          row(f'the same run at {minutes(half)}', half)]
+  knobs = [r for r in data.in_part(runs, 'long_knobs') if r['scene_kind'] == 'dtu']
+  rows += [row(knob_label(r), r) for r in sorted(knobs, key=knob_label)]
+  return rows, base
+
+
+def knob_figure(runs, out_dir):
+  """long_knobs.png: test and object PSNR vs training time of FreeNeRF's seeds and each knob run
+  (DTU-like scene); None without knob runs."""
+  import matplotlib.pyplot as plt  # pylint: disable=g-import-not-at-top
+  knobs = sorted((r for r in data.in_part(runs, 'long_knobs') if r['scene_kind'] == 'dtu'),
+                 key=knob_label)
+  if not knobs:
+    return None
+  seeds = seed_groups(runs).get(('dtu', 'freenerf'), [])
+  fig, axes = plots.grid(1, 2, width=3.8, height=2.8)
+  series = [(f"FreeNeRF seed {r['seed'] or 0}", r, plots.METHOD_COLORS['freenerf'],
+             '-' if not r['seed'] else ':') for r in seeds]
+  series += [(knob_label(r), r, plots.SERIES_GREYS[i % len(plots.SERIES_GREYS)], '-')
+             for i, r in enumerate(knobs)]
+  for ax, (key, label) in zip(axes[0], PANELS[:2]):
+    for name, run, color, style in series:
+      points = [(e['train_seconds'] / 60, e.get(key)) for e in run['evals']
+                if data.finite(e.get(key))]
+      if points:
+        ax.plot(*zip(*points), style, color=color, marker='o', markersize=3, label=name)
+    plots.style_axes(ax, 'dtu, 3 views, one knob changed', 'training time (min)', label)
+    plots.min_span(ax)
+  fig.tight_layout()
+  path = os.path.join(out_dir, 'long_knobs.png')
+  fig.savefig(path, dpi=plots.DPI)
+  plt.close(fig)
+  return path
+
+
+def fixed_ratio_table(runs):
+  """The paper's Fig. 2 on the DTU-like scene: rows of [visible share, seeds, steps, then each
+  PANELS column's final value], the fixed-mask runs by share, then mip-NeRF (100 % visible, the
+  seeds' mean and values)."""
+  fixed = sorted((r for r in data.in_part(runs, 'long_fixed_ratio') if r['scene_kind'] == 'dtu'),
+                 key=lambda r: r['fixed_ratio'])
+  mip = seed_groups(runs).get(('dtu', 'mipnerf'), [])
+  rows = [[f"{r['fixed_ratio']:.0%}", 1, f"{r['step']:.0f}"]
+          + [_spread([r.get(key)], data.FORMATS[key][1]) for key, _ in PANELS] for r in fixed]
+  if fixed and mip:
+    rows.append(['100 % (mip-NeRF)', len(mip), _spread([r['step'] for r in mip], '.0f')]
+                + [_spread([r.get(key) for r in mip], data.FORMATS[key][1])
+                   for key, _ in PANELS])
+  return rows
+
+
+def fixed_ratio_figure(runs, out_dir):
+  """long_fixed_ratio.png: final test and object PSNR vs the visible share, mip-NeRF's seeds at
+  100 % (mean, range as an error bar); None without fixed-mask runs."""
+  import matplotlib.pyplot as plt  # pylint: disable=g-import-not-at-top
+  fixed = sorted((r for r in data.in_part(runs, 'long_fixed_ratio') if r['scene_kind'] == 'dtu'),
+                 key=lambda r: r['fixed_ratio'])
+  if not fixed:
+    return None
+  mip = seed_groups(runs).get(('dtu', 'mipnerf'), [])
+  fig, axes = plots.grid(1, 2, width=3.4, height=2.6)
+  for ax, (key, label) in zip(axes[0], PANELS[:2]):
+    points = [(r['fixed_ratio'], r[key]) for r in fixed if data.finite(r.get(key))]
+    if points:
+      ax.plot(*zip(*points), '-o', color=plots.METHOD_COLORS['freenerf'], markersize=4,
+              label='fixed mask, no L_occ')
+    values = [r.get(key) for r in mip]
+    if values and all(data.finite(v) for v in values):
+      ax.errorbar([1.0], [np.mean(values)], yerr=[[np.mean(values) - min(values)],
+                                                  [max(values) - np.mean(values)]],
+                  fmt='s', color=plots.METHOD_COLORS['mipnerf'], capsize=3,
+                  label=f'mip-NeRF, {len(values)} seed{"s" * (len(values) > 1)}')
+    plots.style_axes(ax, 'dtu, 3 views, 16 min', 'visible frequency share', 'final ' + label)
+    plots.min_span(ax)
+  fig.tight_layout()
+  path = os.path.join(out_dir, 'long_fixed_ratio.png')
+  fig.savefig(path, dpi=plots.DPI)
+  plt.close(fig)
+  return path
+
+
+def _markdown_table(header, rows):
+  return (['| ' + ' | '.join(header) + ' |', '|' + '---|' * len(header)]
+          + ['| ' + ' | '.join(str(c) for c in row) + ' |' for row in rows] + [''])
+
+
 def write_report(csv_path, out_dir):
-  """Writes long_tier.png and results.md into out_dir; returns their paths (no figure, and a
-  line saying so, when no long-tier run has finished)."""
+  """Writes long_tier.png, long_knobs.png and long_fixed_ratio.png (those with runs) and
+  results.md into out_dir; returns their paths (no figure, and a line saying so, when no
+  long-tier run has finished)."""
   runs = data.group_runs(data.read_points(csv_path))
   groups = seed_groups(runs)
   os.makedirs(out_dir, exist_ok=True)
@@ -151,9 +274,25 @@ def write_report(csv_path, out_dir):
     header = ['Scene', 'Method', 'Seeds', 'Steps', 'ms/step']
     for key, _ in PANELS:
       header += [data.FORMATS[key][0], data.FORMATS[key][0] + ' (half)']
-    lines += ['| ' + ' | '.join(header) + ' |', '|' + '---|' * len(header)]
-    lines += ['| ' + ' | '.join(str(c) for c in row) + ' |' for row in table_rows(groups)]
-    lines += ['']
+    lines += _markdown_table(header, table_rows(groups))
+  knob_rows, base = knob_table(runs)
+  knob_path = knob_figure(runs, out_dir) if base else None
+  if knob_path:
+    paths.append(knob_path)
+    names = [data.FORMATS[key][0] for key, _ in PANELS]
+    lines += ['## What one knob buys in the same time (DTU-like scene, FreeNeRF seed 0)', '',
+              '![test and object PSNR vs training time, one knob changed](long_knobs.png)', '']
+    lines += _markdown_table(['Setting', 'Steps', 'ms/step', names[0], 'gain (dB)'] + names[1:],
+                             knob_rows)
+  ratio_path = fixed_ratio_figure(runs, out_dir)
+  if ratio_path:
+    paths.append(ratio_path)
+    lines += ["## The paper's Fig. 2: a fixed share of the frequencies visible, no L_occ "
+              '(DTU-like scene)', '',
+              '![final test and object PSNR vs the visible share](long_fixed_ratio.png)', '']
+    lines += _markdown_table(['Visible', 'Seeds', 'Steps']
+                             + [data.FORMATS[key][0] for key, _ in PANELS],
+                             fixed_ratio_table(runs))
   md_path = os.path.join(out_dir, 'results.md')
   with open(md_path, 'w') as f:
     f.write('\n'.join(lines))
