@@ -303,7 +303,8 @@ def load_dtu(data_dir, split, scan, factor=4, num_train_views=None, train_ids=No
     splits_file: the JSON file with the view selections.
 
   Returns:
-    `Views` with ray_kind 'near_origin', per-view `intrinsics`, `transform` and `masks`.
+    `Views` with ray_kind 'near_origin', per-view `intrinsics`, `transform`, `masks` and
+    `rig_c2w` (all num_scan_views cameras).
   """
   scan = scan_number(scan)
   scan_dir = os.path.join(data_dir, f'scan{scan}')
@@ -328,4 +329,5 @@ def load_dtu(data_dir, split, scan, factor=4, num_train_views=None, train_ids=No
       far=float(far), alphas=None, depths=depths,
       names=tuple(f'scan{scan}/{image_file(i, light)}' for i in ids),
       ids=np.asarray(ids), masks=masks, intrinsics=intrinsics.astype(np.float32),
-      ray_kind='near_origin', transform=transform)
+      ray_kind='near_origin', transform=transform,
+      rig_c2w=camera.transform_poses(transform, all_c2w).astype(np.float32))

@@ -5,11 +5,11 @@ rng) -> c2w [n, 4, 4]`, from the training views (OpenGL camera axes, the loaders
   - 'blender': on the sphere of the training cameras' mean radius about the origin, upper
     hemisphere (elevation uniform in area between 0 and `max_elevation_deg`), looking at the
     origin with +z up.
-  - 'dtu': on the sphere cap about the scene centre (the point closest to the training optical
-    axes) at the training cameras' mean distance from it; the cap is centred on the direction of
-    the mean training camera and its angular radius is the largest angle of a training camera
-    from that direction (at least `min_cap_deg`); cameras look at the centre, with the training
-    cameras' mean up direction.
+  - 'dtu': as the release draws them, over the scan's whole camera rig (`views.rig_c2w`, all 49
+    cameras whichever views are loaded; the loaded views when it is None): positions uniform in
+    the box [-r, r] per axis of the rig's average pose, r the rig cameras' largest absolute
+    coordinate along that world axis; each camera looks at the point closest to the rig's optical
+    axes plus N(0, `focus_jitter`^2) per axis, with the rig's mean up direction.
   - 'llff': around the training cameras: positions uniform in the box [-s, s] (per axis of the
     average camera's frame) about the mean camera position, s the largest offset of a training
     camera along that axis; cameras look at the focus point of the LLFF spiral (`focus_depth` of
@@ -30,19 +30,6 @@ from internal import camera
 from internal import camera_paths
 
 
-def _cap_directions(axis, max_angle, num, rng):
-  """Unit vectors [num, 3] uniform in area on the cap of angular radius max_angle about axis."""
-  axis = camera.unit(axis)
-  helper = np.array([1.0, 0.0, 0.0]) if abs(axis[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
-  e1 = camera.unit(np.cross(axis, helper))
-  e2 = np.cross(axis, e1)
-  cos_theta = rng.uniform(np.cos(max_angle), 1.0, num)
-  sin_theta = np.sqrt(np.maximum(0.0, 1.0 - cos_theta**2))
-  phi = rng.uniform(0.0, 2.0 * np.pi, num)
-  return (cos_theta[:, None] * axis + sin_theta[:, None] * (
-      np.cos(phi)[:, None] * e1 + np.sin(phi)[:, None] * e2))
-
-
 def blender_poses(views, num, rng, max_elevation_deg=85.0):
   """Cameras on the training cameras' sphere, upper hemisphere, looking at the origin; [n, 4, 4]."""
   positions = np.asarray(views.c2w, np.float64)[:, :3, 3]
@@ -54,29 +41,19 @@ def blender_poses(views, num, rng, max_elevation_deg=85.0):
   return np.stack([camera.look_at(eye, np.zeros(3), up=(0.0, 0.0, 1.0)) for eye in eyes])
 
 
-def scene_centre(views):
-  """The point [3] closest to the training optical axes; for (near) parallel axes, the point
-  (near + far) / 2 along the mean viewing direction in front of the mean camera."""
-  c2w = np.asarray(views.c2w, np.float64)
-  centre = camera_paths.closest_point_to_axes(c2w)
-  if centre is None:
-    forward = -camera.unit(c2w[:, :3, 2].mean(axis=0))
-    centre = c2w[:, :3, 3].mean(axis=0) + 0.5 * (views.near + views.far) * forward
-  return centre
-
-
-def dtu_poses(views, num, rng, min_cap_deg=10.0):
-  """Cameras on the sphere cap of the training cameras about the scene centre; [n, 4, 4]."""
-  c2w = np.asarray(views.c2w, np.float64)
-  centre = scene_centre(views)
-  offsets = c2w[:, :3, 3] - centre
-  radius = np.linalg.norm(offsets, axis=-1).mean()
-  axis = camera.unit(offsets.mean(axis=0))
-  angles = np.arccos(np.clip(camera.unit(offsets) @ axis, -1.0, 1.0))
-  cap = max(float(angles.max()), np.radians(min_cap_deg))
-  eyes = centre + radius * _cap_directions(axis, cap, num, rng)
-  up = c2w[:, :3, 1].mean(axis=0)
-  return np.stack([camera.look_at(eye, centre, up=up) for eye in eyes])
+def dtu_poses(views, num, rng, focus_jitter=0.125):
+  """Cameras in the box of the DTU rig's positions, looking near its focus point; [n, 4, 4]."""
+  rig = np.asarray(views.c2w if views.rig_c2w is None else views.rig_c2w, np.float64)
+  focus = camera_paths.closest_point_to_axes(rig)
+  if focus is None:
+    raise ValueError('dtu_poses needs camera axes that meet near one point; these cameras all '
+                     'look the same way')
+  average = camera.average_pose(rig)
+  half_widths = np.abs(rig[:, :3, 3]).max(axis=0)
+  eyes = (rng.uniform(-1.0, 1.0, (num, 3)) * half_widths) @ average[:3, :3].T + average[:3, 3]
+  targets = focus + focus_jitter * rng.standard_normal((num, 3))
+  up = rig[:, :3, 1].mean(axis=0)
+  return np.stack([camera.look_at(eye, target, up=up) for eye, target in zip(eyes, targets)])
 
 
 def llff_poses(views, num, rng):

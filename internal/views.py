@@ -59,6 +59,9 @@ class Views:
       the same (a ray o + t d maps to T o + t (s R d)).
     bounds: [N, 2] float32 per-view (near, far) scene depths in the loader's world units
       (LLFF's poses_bounds, scaled), or None.
+    rig_c2w: [M, 4, 4] float32 poses of every camera of the capture rig (DTU: the scan's 49
+      camera files, whichever split was loaded) in the loader's frame, or None. RegNeRF draws its
+      unobserved DTU poses over the rig, as the release does.
   """
   images: np.ndarray
   c2w: np.ndarray
@@ -76,6 +79,7 @@ class Views:
   ray_kind: str = 'pinhole'
   transform: Optional[np.ndarray] = None
   bounds: Optional[np.ndarray] = None
+  rig_c2w: Optional[np.ndarray] = None
 
   def __post_init__(self):
     if self.ray_kind not in RAY_KINDS:

@@ -139,6 +139,10 @@ def test_poses_are_recentred_and_scaled(root):
   rotations = everything.c2w[:, :3, :3].astype(np.float64)
   np.testing.assert_allclose(rotations @ rotations.transpose(0, 2, 1), np.broadcast_to(
       np.eye(3), (49, 3, 3)), atol=1e-6)
+  # Every split carries the whole rig (RegNeRF's random poses), in the same frame as its views.
+  train = dtu.load_dtu(data_dir, 'train', 8, num_train_views=3)
+  np.testing.assert_array_equal(train.rig_c2w, everything.c2w)
+  np.testing.assert_array_equal(train.rig_c2w[train.ids], train.c2w)
 
 
 def _file_frame_rays(views, k):

@@ -1,4 +1,5 @@
 """Tests of internal/random_poses.py: pose pools per dataset and P x P patch rays of valid cameras."""
+import dataclasses
 import functools
 
 import jax
@@ -6,6 +7,7 @@ import numpy as np
 import pytest
 
 from internal import camera
+from internal import camera_paths
 from internal import random_poses
 from internal import views as views_lib
 from tests.helpers import tiny_views
@@ -99,23 +101,55 @@ def test_blender_poses_on_the_upper_sphere_looking_at_the_origin():
   np.testing.assert_allclose(np.linalg.det(pool[:, :3, :3]), 1.0, atol=1e-5)
 
 
-def test_dtu_poses_on_the_cap_of_the_training_cameras():
-  views = tiny_views.for_dataset('dtu')
-  centre = random_poses.scene_centre(views)
-  c2w = views.c2w.astype(np.float64)
-  assert _axis_miss(c2w, centre).max() < 1e-5  # these cameras all look at one point
-  pool = random_poses.pose_pool('dtu', views, 300, seed=0).astype(np.float64)
-  offsets = c2w[:, :3, 3] - centre
-  radius = np.linalg.norm(offsets, axis=-1).mean()
-  np.testing.assert_allclose(np.linalg.norm(pool[:, :3, 3] - centre, axis=-1), radius, rtol=1e-5)
-  axis = offsets.mean(0) / np.linalg.norm(offsets.mean(0))
-  train_angle = np.arccos(offsets @ axis / np.linalg.norm(offsets, axis=-1)).max()
-  rel = pool[:, :3, 3] - centre
-  angles = np.arccos(np.clip(rel @ axis / np.linalg.norm(rel, axis=-1), -1, 1))
-  assert angles.max() <= train_angle + 1e-6 and angles.max() > 0.8 * train_angle
-  assert np.all(_axis_miss(pool, centre) < 1e-5)
-  # up stays close to the training cameras' up (no rolled cameras)
-  assert np.all(pool[:, :3, 1] @ c2w[:, :3, 1].mean(0) > 0.5)
+def _rig_views(rig_c2w):
+  return dataclasses.replace(tiny_views.for_dataset('dtu'), rig_c2w=rig_c2w.astype(np.float32))
+
+
+def _rig(focus=(0.0, 0.0, -1.2)):
+  """A DTU-like rig: 5 x 5 cameras on a cap about `focus`, moved so that their mean position
+  is the origin (as dtu.normalization leaves it), all looking at `focus`."""
+  angles = np.radians(np.linspace(-30.0, 30.0, 5))
+  cap = np.array([[np.sin(a) * np.cos(b), np.sin(b), np.cos(a) * np.cos(b)]
+                  for a in angles for b in angles])
+  eyes = cap - cap.mean(axis=0)
+  return np.stack([camera.look_at(e, focus, up=(0.0, 1.0, 0.0)) for e in eyes])
+
+
+def test_dtu_poses_fill_the_rigs_box_and_look_near_its_focus_point():
+  rig = _rig()
+  views = _rig_views(rig)
+  pool = random_poses.pose_pool('dtu', views, 4000, seed=0).astype(np.float64)
+  average = camera.average_pose(rig)
+  half_widths = np.abs(rig[:, :3, 3]).max(0)
+  local = (pool[:, :3, 3] - average[:3, 3]) @ average[:3, :3]
+  assert np.all(np.abs(local) <= half_widths + 1e-6)
+  assert np.all(np.abs(local).max(0) > 0.95 * half_widths)  # The whole box, not the 3 views'.
+  focus = camera_paths.closest_point_to_axes(rig)
+  assert _axis_miss(rig, focus).max() < 1e-5
+  # The optical axes miss the focus by the jitter's component across them: for N(0, s^2) per
+  # axis that distance is Rayleigh(s), median s sqrt(2 ln 2).
+  misses = _axis_miss(pool, focus)
+  assert np.median(misses) == pytest.approx(0.125 * np.sqrt(2 * np.log(2)), rel=0.06)
+  assert np.all(pool[:, :3, 2] @ (pool[:, :3, 3] - focus).mean(0) > 0)  # -z faces the focus
+  assert np.all(pool[:, :3, 1] @ rig[:, :3, 1].mean(0) > 0.5)  # No rolled cameras.
+  np.testing.assert_allclose(np.linalg.det(pool[:, :3, :3]), 1.0, atol=1e-5)
+
+
+def test_dtu_poses_come_from_the_rig_not_from_the_loaded_views():
+  rig = _rig()
+  views = _rig_views(rig)
+  pool = random_poses.pose_pool('dtu', views, 500, seed=0)
+  narrow = random_poses.pose_pool('dtu', dataclasses.replace(views, rig_c2w=None), 500, seed=0)
+  spread = lambda p: np.ptp(p[:, :3, 3], axis=0)
+  assert np.all(spread(pool) > 0.9 * np.ptp(rig[:, :3, 3], axis=0))
+  assert not np.allclose(spread(pool), spread(narrow))
+
+
+def test_dtu_poses_refuse_cameras_that_all_look_one_way():
+  rig = np.stack([camera.look_at([x, 0.0, 0.0], [x, 0.0, -1.0], up=(0.0, 1.0, 0.0))
+                  for x in (-1.0, 0.0, 1.0)])
+  with pytest.raises(ValueError, match='look the same way'):
+    random_poses.pose_pool('dtu', _rig_views(rig), 5)
 
 
 def test_llff_poses_within_the_spread_looking_at_the_focus():

@@ -152,3 +152,8 @@ def test_status_names_the_run_in_progress_and_the_time_to_go(tmp_path):
                               'current_run': 'c', 'elapsed_seconds': 1200.0})
   assert study_run.progress_text(out) == (
       f'{out}: 2/6 runs done (last: b), now training c, 20.0 min so far, about 40 min to go.')
+  # A later start (say --only other parts) counts its own runs against its own time.
+  study_run.write_json(path, {'runs_done': 1, 'runs_total': 3, 'last_run': 'd',
+                              'current_run': 'e', 'elapsed_seconds': 7200.0,
+                              'invocation_seconds': 1080.0})
+  assert study_run.progress_text(out).endswith('120.0 min so far, about 36 min to go.')

@@ -213,7 +213,8 @@ def study(out, tier='default', report_dir=None, only=None, scale_and_grid=None):
   def progress(done, last, current):
     write_json(progress_path, {
         'runs_done': done, 'runs_total': len(todo), 'last_run': last, 'current_run': current,
-        'elapsed_seconds': previous + time.time() - began, 'machine': machine(),
+        'elapsed_seconds': previous + time.time() - began,
+        'invocation_seconds': time.time() - began, 'machine': machine(),
         'scale': dataclasses.asdict(scale), 'tier': tier})
 
   with tqdm.tqdm(total=len(todo), desc='study', unit='run', dynamic_ncols=True) as bar:
@@ -249,6 +250,7 @@ def progress_text(out):
   if progress.get('last_run'):
     line += f" (last: {progress['last_run']})"
   line += f'{now}, {elapsed / 60:.1f} min so far'
-  if done and done < total:
-    line += f', about {elapsed / done * (total - done) / 60:.0f} min to go'
+  if done and done < total:  # From this invocation's runs: earlier ones may be of other parts.
+    spent = progress.get('invocation_seconds', elapsed)
+    line += f', about {spent / done * (total - done) / 60:.0f} min to go'
   return line + '.'
