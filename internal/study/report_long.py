@@ -18,6 +18,8 @@ from internal.study import report_plots as plots
 LONG_PARTS = ('long', 'long_noise', 'long_occ_range')  # The curves of the main figure.
 # How the knob table names a LONG_KNOBS run.
 KNOB_NAMES = {'num_samples': '{} samples', 'net_width': 'width {}', 'matmul_dtype': '{} matmuls'}
+# One colour per knob, none a method's or a scene kind's (report_plots).
+KNOB_COLORS = {'num_samples': 'tab:orange', 'net_width': 'tab:cyan', 'matmul_dtype': 'tab:pink'}
 # The panels of the figure: column, axis label.
 PANELS = (('psnr', 'test PSNR (dB)'), ('object_psnr', 'object PSNR (dB)'),
           ('object_depth_median_rel', 'object depth error (median rel.)'))
@@ -134,12 +136,18 @@ def _half(run):
   return min(run['evals'], key=lambda e: abs(e['train_seconds'] - target))
 
 
-def knob_label(run):
-  """'96 samples', 'width 256', 'bfloat16 matmuls': the LONG_KNOBS setting a run changes."""
+def knob_field(run):
+  """The LONG_KNOBS field a run changes."""
   for field, value in plan.LONG_KNOBS:
     if data.same(run.get(field), value):
-      return KNOB_NAMES[field].format(value)
+      return field
   raise ValueError(f"run {run['run']} changes none of the long tier's knobs {plan.LONG_KNOBS}")
+
+
+def knob_label(run):
+  """'96 samples', 'width 256', 'bfloat16 matmuls': the LONG_KNOBS setting a run changes."""
+  field = knob_field(run)
+  return KNOB_NAMES[field].format(run[field])
 
 
 def knob_table(runs):
@@ -176,8 +184,8 @@ def knob_table(runs):
 
 
 def knob_figure(runs, out_dir):
-  """long_knobs.png: test and object PSNR vs training time of FreeNeRF's seeds and each knob run
-  (DTU-like scene); None without knob runs."""
+  """long_knobs.png: test and object PSNR vs training time of each knob run and of FreeNeRF seed
+  0, with the range of FreeNeRF's seeds as a band (DTU-like scene); None without knob runs."""
   import matplotlib.pyplot as plt  # pylint: disable=g-import-not-at-top
   knobs = sorted((r for r in data.in_part(runs, 'long_knobs') if r['scene_kind'] == 'dtu'),
                  key=knob_label)
@@ -185,19 +193,25 @@ def knob_figure(runs, out_dir):
     return None
   seeds = seed_groups(runs).get(('dtu', 'freenerf'), [])
   fig, axes = plots.grid(1, 2, width=3.8, height=2.8)
-  series = [(f"FreeNeRF seed {r['seed'] or 0}", r, plots.METHOD_COLORS['freenerf'],
-             '-' if not r['seed'] else ':') for r in seeds]
-  series += [(knob_label(r), r, plots.SERIES_GREYS[i % len(plots.SERIES_GREYS)], '-')
-             for i, r in enumerate(knobs)]
+  red = plots.METHOD_COLORS['freenerf']
+  series = [('FreeNeRF seed 0', r, red) for r in seeds if not r['seed']]
+  series += [(knob_label(r), r, KNOB_COLORS[knob_field(r)]) for r in knobs]
   for ax, (key, label) in zip(axes[0], PANELS[:2]):
-    for name, run, color, style in series:
+    band = curve(seeds, key) if len(seeds) > 1 else None
+    if band is not None:
+      ax.fill_between(band[0] / 60, band[2], band[3], color=red, alpha=0.15, linewidth=0,
+                      label=f'FreeNeRF, range of {len(seeds)} seeds')
+    for name, run, color in series:
       points = [(e['train_seconds'] / 60, e.get(key)) for e in run['evals']
                 if data.finite(e.get(key))]
       if points:
-        ax.plot(*zip(*points), style, color=color, marker='o', markersize=3, label=name)
-    plots.style_axes(ax, 'dtu, 3 views, one knob changed', 'training time (min)', label)
+        ax.plot(*zip(*points), '-', color=color, marker='o', markersize=3, label=name)
+    plots.style_axes(ax, 'dtu, 3 views, one knob changed', 'training time (min)', label,
+                     legend=False)
     plots.min_span(ax)
-  fig.tight_layout()
+  handles, labels = axes[0][0].get_legend_handles_labels()
+  fig.legend(handles, labels, loc='lower center', ncol=3, fontsize=8, frameon=False)
+  fig.tight_layout(rect=(0, 0.14, 1, 1))
   path = os.path.join(out_dir, 'long_knobs.png')
   fig.savefig(path, dpi=plots.DPI)
   plt.close(fig)
