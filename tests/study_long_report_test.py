@@ -56,6 +56,16 @@ def test_curves_are_seed_means_with_their_range():
   np.testing.assert_allclose(high, [10, 12, 14, 16])
 
 
+def test_regnerf_with_another_tv_anneal_is_a_curve_of_its_own():
+  rows = (_rows('reg0', 'regnerf', 0, [8, 8]) + _rows(
+      'reg_anneal', 'regnerf', 0, [12, 14], 'long_regnerf_anneal', tv_anneal_fraction=0.0117))
+  runs = report_data.group_runs([report_data.parse_row(r) for r in rows])
+  groups = report_long.seed_groups(runs)
+  assert [r['run'] for r in groups[('dtu', 'regnerf')]] == ['reg0']
+  assert [r['run'] for r in groups[('dtu', 'regnerf TV anneal 1.2% of the run')]] == [
+      'reg_anneal']
+
+
 def test_the_table_gives_final_and_half_budget_values_per_seed():
   runs = report_data.group_runs([report_data.parse_row(r) for r in ROWS])
   rows = {r[1]: r for r in report_long.table_rows(report_long.seed_groups(runs))}

@@ -6,6 +6,7 @@ import gin
 import numpy as np
 import pytest
 
+from internal import configs
 from internal import losses
 from internal.study import plan
 
@@ -54,7 +55,8 @@ def test_the_long_tier_trains_at_the_scale_where_mipnerf_collapses():
       assert config.depth_tv_mult == pytest.approx(400 * scale)
       assert config.depth_tv_mult_final == pytest.approx(0.1 * scale)
       near_far = 512 if run.kind == 'llff' else 256  # The configs' own anneal lengths.
-      assert (config.depth_tv_anneal_steps, config.anneal_near_far_steps) == (512, near_far)
+      tv_anneal = 512 if run.knobs.tv_anneal_fraction is None else 18  # 1.2 % of 1500 steps.
+      assert (config.depth_tv_anneal_steps, config.anneal_near_far_steps) == (tv_anneal, near_far)
       assert config.patch_batch_size * config.patch_size ** 2 == config.batch_size
 
 
@@ -69,7 +71,24 @@ def test_each_knob_run_changes_one_knob_of_freenerf_and_comes_before_the_other_s
       plan.LONG_KNOBS)  # Twice the samples, twice the width, bfloat16: what the issue asks.
   first_other_scene = min(i for i, r in enumerate(grid) if r.kind != 'dtu')
   assert all(i < first_other_scene for i, r in enumerate(grid)
-             if r.parts[0] in ('long_knobs', 'long_fixed_ratio'))
+             if r.parts[0] in ('long_knobs', 'long_regnerf_anneal', 'long_fixed_ratio'))
+
+
+def test_regnerf_can_anneal_its_depth_smoothness_over_the_papers_share_of_the_run():
+  (run,) = [r for r in plan.long_grid() if r.parts == ('long_regnerf_anneal',)]
+  assert run.knobs == dataclasses.replace(plan.LONG_BASE, method='regnerf',
+                                          tv_anneal_fraction=plan.PAPER_TV_ANNEAL_FRACTION)
+  paper = configs.load_config(plan.config_files(run))
+  assert plan.PAPER_TV_ANNEAL_FRACTION == pytest.approx(
+      paper.depth_tv_anneal_steps / paper.max_steps, abs=1e-4)
+  reference = _config(dataclasses.replace(run, knobs=dataclasses.replace(
+      run.knobs, tv_anneal_fraction=None)), max_steps=880)
+  config = _config(run, max_steps=880)
+  assert reference.depth_tv_anneal_steps == 300  # 512 of a 1500-step run, stretched to 880.
+  assert config.depth_tv_anneal_steps == round(880 * plan.PAPER_TV_ANNEAL_FRACTION) == 10
+  # Nothing else changes: the same weights, warm-up and sample-space anneal.
+  for name in ('depth_tv_mult', 'depth_tv_mult_final', 'lr_delay_steps', 'anneal_near_far_steps'):
+    assert getattr(config, name) == getattr(reference, name)
 
 
 def test_schedule_lengths_follow_the_runs_steps():

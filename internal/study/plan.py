@@ -23,7 +23,7 @@ BASELINE_METHODS = ('mipnerf', 'regnerf', 'freenerf')  # Part 'baselines', on th
 # The study's parts (comparisons), as default_grid names them.
 PARTS = ('views', 'samples', 'batch', 'width', 'precision', 'occ', 'mask_order', 'regnerf',
          'regnerf_tv', 'reg_length', 'fixed_ratio', 'occ_range', 'seeds', 'baselines', 'long',
-         'long_noise', 'long_occ_range', 'long_knobs', 'long_fixed_ratio')
+         'long_noise', 'long_occ_range', 'long_knobs', 'long_regnerf_anneal', 'long_fixed_ratio')
 TIERS = ('quick', 'default', 'long')
 # The width the paper trains each kind at (DTU 1600 / 4, LLFF 4032 / 8, Blender 800 / 2): RegNeRF's
 # depth smoothness weights were tuned for its pixel spacing.
@@ -52,6 +52,8 @@ class Knobs:
   #   release's one draw per level and step (MipNerfModel.density_noise_scope).
   tv_resolution_scaled: bool = True  # RegNeRF: depth smoothness weights times
   #   (width / PAPER_WIDTH)^2, so they weigh the same geometry as at the paper's resolution.
+  tv_anneal_fraction: Optional[float] = None  # RegNeRF: the depth smoothness anneal over this
+  #   fraction of the run's steps; None: the scale's schedule lengths (SCHEDULE_LENGTHS).
   seed: int = 0
 
 
@@ -101,6 +103,8 @@ LONG_SCALE = Scale(res=208, budget_seconds=960.0, eval_fractions=tuple(i / 6 for
 LONG_BASE = Knobs(num_samples=48, batch_size=512, net_width=128)
 # L_occ's M of the DTU config (10 of 128 samples) scaled to the long tier's 48 samples.
 LONG_OCC_RANGE_SCALED = 4
+# The paper config's depth smoothness anneal as a fraction of its run: 512 of 43945 DTU steps.
+PAPER_TV_ANNEAL_FRACTION = round(512 / 43945, 4)
 # What one knob of FreeNeRF buys at the long tier in the same 16 min: twice the samples, twice
 # the width, bfloat16 matrix products (each against FreeNeRF seed 0 at LONG_BASE).
 LONG_KNOBS = (('num_samples', 96), ('net_width', 256), ('matmul_dtype', 'bfloat16'))
@@ -189,7 +193,9 @@ def long_grid(base=LONG_BASE):
   """The long tier, most telling runs first so a partial tier is already useful. On the DTU-like
   scene: the three methods (seed 0), mip-NeRF with the release's density noise, mip-NeRF and
   FreeNeRF seed 1, FreeNeRF with L_occ's M scaled to 48 samples, RegNeRF seed 1, the scaled M
-  seed 1; then what one knob of FreeNeRF seed 0 buys (LONG_KNOBS); then the paper's Fig. 2 on
+  seed 1; then what one knob of FreeNeRF seed 0 buys (LONG_KNOBS); RegNeRF with its depth
+  smoothness annealed over the paper's share of the run (1.2 % instead of a 1500-step run's
+  34 %); then the paper's Fig. 2 on
   the DTU-like scene (a fixed share of the bands visible, no L_occ; 100 % is mip-NeRF); then the
   three methods (two seeds) on the forward-facing and object scenes."""
   runs = []
@@ -210,6 +216,7 @@ def long_grid(base=LONG_BASE):
   add('long_occ_range', 'dtu', occ_reg_range=LONG_OCC_RANGE_SCALED, seed=1)
   for field, value in LONG_KNOBS:
     add('long_knobs', 'dtu', **{field: value})
+  add('long_regnerf_anneal', 'dtu', method='regnerf', tv_anneal_fraction=PAPER_TV_ANNEAL_FRACTION)
   for ratio in (0.1, 0.25, 0.5, 0.75):
     add('long_fixed_ratio', 'dtu', mask_mode='fixed', fixed_ratio=ratio, occ_reg_mult=0.0)
   for kind in ('llff', 'blender'):
@@ -331,4 +338,7 @@ def run_config(run, scale, folders, run_dir, max_steps, extra=()):
       f'Config.max_steps = {max_steps}']
   paper = configs.load_config(config_files(run), bindings)
   bindings += schedule_bindings(scale, max_steps, paper) + _tv_bindings(run, scale, paper)
+  if run.knobs.method == 'regnerf' and run.knobs.tv_anneal_fraction is not None:
+    steps = max(1, round(run.knobs.tv_anneal_fraction * max_steps))
+    bindings += [f'Config.depth_tv_anneal_steps = {steps}']  # After schedule_bindings: wins.
   return configs.load_config(config_files(run), bindings + list(extra))

@@ -24,7 +24,8 @@ DEFAULTS.update((f.name, f.default) for f in dataclasses.fields(plan.Knobs)
 FREENERF_ONLY = ('reg_end_ratio', 'mask_mode', 'fixed_ratio', 'occ_reg_mult', 'occ_reg_range')
 INT_COLUMNS = ('seed', 'num_views', 'num_samples', 'batch_size', 'net_width', 'checkpoint',
                'final', 'step', 'occ_reg_range')
-FLOAT_COLUMNS = ('reg_end_ratio', 'fixed_ratio', 'occ_reg_mult', 'budget_seconds',
+FLOAT_COLUMNS = ('reg_end_ratio', 'fixed_ratio', 'occ_reg_mult', 'tv_anneal_fraction',
+                 'budget_seconds',
                  'train_seconds', 'compile_seconds', 'ms_per_step', 'psnr', 'ssim', 'lpips',
                  'object_psnr', 'object_ssim', 'depth_mae', 'object_depth_median_rel',
                  'near_weight', 'floater_fraction', 'render_seconds_per_image')

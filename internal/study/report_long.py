@@ -15,7 +15,8 @@ from internal.study import plan
 from internal.study import report_data as data
 from internal.study import report_plots as plots
 
-LONG_PARTS = ('long', 'long_noise', 'long_occ_range')  # The curves of the main figure.
+# The curves of the main figure.
+LONG_PARTS = ('long', 'long_noise', 'long_occ_range', 'long_regnerf_anneal')
 # How the knob table names a LONG_KNOBS run.
 KNOB_NAMES = {'num_samples': '{} samples', 'net_width': 'width {}', 'matmul_dtype': '{} matmuls'}
 # One colour per knob, none a method's or a scene kind's (report_plots).
@@ -26,13 +27,15 @@ PANELS = (('psnr', 'test PSNR (dB)'), ('object_psnr', 'object PSNR (dB)'),
 
 
 def variant(run):
-  """The curve a run belongs to: its method, the release's density noise or FreeNeRF with a
-  changed L_occ M apart."""
+  """The curve a run belongs to: its method; the release's density noise, FreeNeRF with a
+  changed L_occ M and RegNeRF with another depth smoothness anneal apart."""
   method = run['method']
   if run.get('density_noise_scope') == 'level':
     return f'{method} release noise'
   if method == 'freenerf' and 'long_occ_range' in run['parts']:
     return f"freenerf M={run['occ_reg_range']}"
+  if method == 'regnerf' and data.finite(run.get('tv_anneal_fraction')):
+    return f"regnerf TV anneal {run['tv_anneal_fraction']:.1%} of the run"
   return method
 
 

@@ -34,7 +34,7 @@ PILOT_INTERVAL = 5  # Steps per timed interval of a pilot run.
 COLUMNS = ('run', 'seed', 'parts', 'scene_kind', 'num_views', 'method', 'num_samples',
            'batch_size', 'net_width', 'matmul_dtype', 'reg_end_ratio', 'mask_mode', 'fixed_ratio',
            'occ_reg_mult', 'occ_reg_range', 'density_noise_scope', 'tv_resolution_scaled',
-           'budget_seconds', 'max_steps', 'checkpoint', 'final', 'train_seconds', 'step',
+           'tv_anneal_fraction', 'budget_seconds', 'max_steps', 'checkpoint', 'final', 'train_seconds', 'step',
            'compile_seconds', 'ms_per_step', 'psnr', 'ssim', 'lpips', 'object_psnr',
            'object_ssim', 'depth_mae', 'object_depth_median_rel', 'near_weight',
            'floater_fraction', 'render_seconds_per_image')
@@ -115,7 +115,8 @@ def _settings_cells(run):
       'occ_reg_mult': k.occ_reg_mult if freenerf else 0.0,
       'occ_reg_range': k.occ_reg_range if freenerf and k.occ_reg_range is not None else '',
       'density_noise_scope': k.density_noise_scope or '',
-      'tv_resolution_scaled': k.tv_resolution_scaled if k.method == 'regnerf' else ''}
+      'tv_resolution_scaled': k.tv_resolution_scaled if k.method == 'regnerf' else '',
+      'tv_anneal_fraction': k.tv_anneal_fraction if k.tv_anneal_fraction is not None else ''}
 
 
 def run_rows(run, scale, run_dir, max_steps):
