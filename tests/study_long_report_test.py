@@ -57,13 +57,13 @@ def test_curves_are_seed_means_with_their_range():
 
 
 def test_regnerf_with_another_tv_anneal_is_a_curve_of_its_own():
-  rows = (_rows('reg0', 'regnerf', 0, [8, 8]) + _rows(
-      'reg_anneal', 'regnerf', 0, [12, 14], 'long_regnerf_anneal', tv_anneal_fraction=0.0117))
+  rows = (_rows('reg0', 'regnerf', 0, [12, 14], tv_anneal_fraction=0.0117)
+          + _rows('reg_1500', 'regnerf', 0, [8, 8], 'long_regnerf_anneal'))
   runs = report_data.group_runs([report_data.parse_row(r) for r in rows])
   groups = report_long.seed_groups(runs)
   assert [r['run'] for r in groups[('dtu', 'regnerf')]] == ['reg0']
-  assert [r['run'] for r in groups[('dtu', 'regnerf TV anneal 1.2% of the run')]] == [
-      'reg_anneal']
+  assert [r['run'] for r in groups[('dtu', 'regnerf TV anneal of a 1500-step run')]] == [
+      'reg_1500']
 
 
 def test_the_table_gives_final_and_half_budget_values_per_seed():

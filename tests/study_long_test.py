@@ -55,7 +55,8 @@ def test_the_long_tier_trains_at_the_scale_where_mipnerf_collapses():
       assert config.depth_tv_mult == pytest.approx(400 * scale)
       assert config.depth_tv_mult_final == pytest.approx(0.1 * scale)
       near_far = 512 if run.kind == 'llff' else 256  # The configs' own anneal lengths.
-      tv_anneal = 512 if run.knobs.tv_anneal_fraction is None else 18  # 1.2 % of 1500 steps.
+      fraction = run.knobs.tv_anneal_fraction
+      tv_anneal = 512 if fraction is None else round(fraction * 1500)
       assert (config.depth_tv_anneal_steps, config.anneal_near_far_steps) == (tv_anneal, near_far)
       assert config.patch_batch_size * config.patch_size ** 2 == config.batch_size
 
@@ -74,25 +75,30 @@ def test_each_knob_run_changes_one_knob_of_freenerf_and_comes_before_the_other_s
              if r.parts[0] in ('long_knobs', 'long_regnerf_anneal', 'long_fixed_ratio'))
 
 
-def test_regnerf_can_anneal_its_depth_smoothness_over_the_papers_share_of_the_run():
-  (run,) = [r for r in plan.long_grid() if r.parts == ('long_regnerf_anneal',)]
-  assert run.knobs == dataclasses.replace(plan.LONG_BASE, method='regnerf',
-                                          tv_anneal_fraction=plan.PAPER_TV_ANNEAL_FRACTION)
-  paper = configs.load_config(plan.config_files(run))
-  assert plan.PAPER_TV_ANNEAL_FRACTION == pytest.approx(
-      paper.depth_tv_anneal_steps / paper.max_steps, abs=1e-4)
-  reference = _config(dataclasses.replace(run, knobs=dataclasses.replace(
-      run.knobs, tv_anneal_fraction=None)), max_steps=880)
-  config = _config(run, max_steps=880)
+def test_regnerf_anneals_its_depth_smoothness_over_the_papers_share_of_the_run():
+  grid = plan.long_grid()
+  for kind in plan.SCENE_KINDS:  # The constant is each paper config's own share.
+    run = next(r for r in grid if r.kind == kind and r.knobs.method == 'regnerf')
+    paper = configs.load_config(plan.config_files(run))
+    assert plan.PAPER_TV_ANNEAL_FRACTION[kind] == pytest.approx(
+        paper.depth_tv_anneal_steps / paper.max_steps, abs=1e-4)
+  regnerf = [r for r in grid if r.knobs.method == 'regnerf']
+  (diagnostic,) = [r for r in regnerf if r.parts == ('long_regnerf_anneal',)]
+  assert diagnostic.knobs == dataclasses.replace(plan.LONG_BASE, method='regnerf')
+  assert all(r.knobs.tv_anneal_fraction == plan.PAPER_TV_ANNEAL_FRACTION[r.kind]
+             for r in regnerf if r is not diagnostic)
+  main = next(r for r in regnerf if r.kind == 'dtu' and r.parts == ('long',))
+  config, reference = _config(main, max_steps=880), _config(diagnostic, max_steps=880)
   assert reference.depth_tv_anneal_steps == 300  # 512 of a 1500-step run, stretched to 880.
-  assert config.depth_tv_anneal_steps == round(880 * plan.PAPER_TV_ANNEAL_FRACTION) == 10
+  assert config.depth_tv_anneal_steps == round(880 * 0.0117) == 10
   # Nothing else changes: the same weights, warm-up and sample-space anneal.
   for name in ('depth_tv_mult', 'depth_tv_mult_final', 'lr_delay_steps', 'anneal_near_far_steps'):
     assert getattr(config, name) == getattr(reference, name)
 
 
 def test_schedule_lengths_follow_the_runs_steps():
-  run = plan.long_grid()[2]  # RegNeRF: every schedule length applies.
+  # RegNeRF with the 1500-step run's anneal: every schedule length applies.
+  (run,) = [r for r in plan.long_grid() if r.parts == ('long_regnerf_anneal',)]
   config = _config(run, max_steps=750)
   assert (config.lr_delay_steps, config.depth_tv_anneal_steps,
           config.anneal_near_far_steps) == (256, 256, 128)

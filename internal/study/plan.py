@@ -103,8 +103,11 @@ LONG_SCALE = Scale(res=208, budget_seconds=960.0, eval_fractions=tuple(i / 6 for
 LONG_BASE = Knobs(num_samples=48, batch_size=512, net_width=128)
 # L_occ's M of the DTU config (10 of 128 samples) scaled to the long tier's 48 samples.
 LONG_OCC_RANGE_SCALED = 4
-# The paper config's depth smoothness anneal as a fraction of its run: 512 of 43945 DTU steps.
-PAPER_TV_ANNEAL_FRACTION = round(512 / 43945, 4)
+# The paper configs' depth smoothness anneal as a share of their 3-view runs: 512 steps of
+# 43945 (DTU), 69768 (LLFF) and 200000 (Blender). The long tier's RegNeRF takes it: over a
+# 1500-step run's 512 steps (34 %) its depth smoothness buries the DTU-like scene under an
+# opaque sheet (part long_regnerf_anneal; docs/accuracy_vs_time.md).
+PAPER_TV_ANNEAL_FRACTION = {'dtu': 0.0117, 'llff': 0.0073, 'blender': 0.0026}
 # What one knob of FreeNeRF buys at the long tier in the same 16 min: twice the samples, twice
 # the width, bfloat16 matrix products (each against FreeNeRF seed 0 at LONG_BASE).
 LONG_KNOBS = (('num_samples', 96), ('net_width', 256), ('matmul_dtype', 'bfloat16'))
@@ -194,13 +197,15 @@ def long_grid(base=LONG_BASE):
   scene: the three methods (seed 0), mip-NeRF with the release's density noise, mip-NeRF and
   FreeNeRF seed 1, FreeNeRF with L_occ's M scaled to 48 samples, RegNeRF seed 1, the scaled M
   seed 1; then what one knob of FreeNeRF seed 0 buys (LONG_KNOBS); RegNeRF with its depth
-  smoothness annealed over the paper's share of the run (1.2 % instead of a 1500-step run's
-  34 %); then the paper's Fig. 2 on
-  the DTU-like scene (a fixed share of the bands visible, no L_occ; 100 % is mip-NeRF); then the
-  three methods (two seeds) on the forward-facing and object scenes."""
+  smoothness annealed as in a 1500-step run (34 % of it, where every other RegNeRF run takes
+  the paper's share, PAPER_TV_ANNEAL_FRACTION); then the paper's Fig. 2 on the DTU-like scene (a
+  fixed share of the bands visible, no L_occ; 100 % is mip-NeRF); then the three methods (two
+  seeds) on the forward-facing and object scenes."""
   runs = []
 
-  def add(part, kind, **changes):
+  def add(part, kind, paper_tv_anneal=True, **changes):
+    if changes.get('method') == 'regnerf' and paper_tv_anneal:
+      changes['tv_anneal_fraction'] = PAPER_TV_ANNEAL_FRACTION[kind]
     knobs = dataclasses.replace(base, **changes)
     label = _label(dataclasses.replace(knobs, method=base.method), base)
     runs.append(Run(f'{kind}_{BASE_VIEWS}v_{knobs.method}_{label}', kind,
@@ -216,7 +221,7 @@ def long_grid(base=LONG_BASE):
   add('long_occ_range', 'dtu', occ_reg_range=LONG_OCC_RANGE_SCALED, seed=1)
   for field, value in LONG_KNOBS:
     add('long_knobs', 'dtu', **{field: value})
-  add('long_regnerf_anneal', 'dtu', method='regnerf', tv_anneal_fraction=PAPER_TV_ANNEAL_FRACTION)
+  add('long_regnerf_anneal', 'dtu', method='regnerf', paper_tv_anneal=False)
   for ratio in (0.1, 0.25, 0.5, 0.75):
     add('long_fixed_ratio', 'dtu', mask_mode='fixed', fixed_ratio=ratio, occ_reg_mult=0.0)
   for kind in ('llff', 'blender'):

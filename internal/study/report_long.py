@@ -34,8 +34,8 @@ def variant(run):
     return f'{method} release noise'
   if method == 'freenerf' and 'long_occ_range' in run['parts']:
     return f"freenerf M={run['occ_reg_range']}"
-  if method == 'regnerf' and data.finite(run.get('tv_anneal_fraction')):
-    return f"regnerf TV anneal {run['tv_anneal_fraction']:.1%} of the run"
+  if method == 'regnerf' and 'long_regnerf_anneal' in run['parts']:
+    return 'regnerf TV anneal of a 1500-step run'
   return method
 
 
