@@ -72,10 +72,14 @@ def _order(groups):
   return kinds, variants
 
 
+def _dtu_runs(runs, part, key):
+  """The DTU-like scene's runs of a part, sorted by `key`."""
+  return sorted((r for r in data.in_part(runs, part) if r['scene_kind'] == 'dtu'), key=key)
+
+
 def figure(groups, out_dir):
   """long_tier.png: a row per scene kind, a panel per PANELS column; one colour per method
   (FreeNeRF's M variant dashed), the seed range as a band; the legend below the figure."""
-  import matplotlib.pyplot as plt  # pylint: disable=g-import-not-at-top
   kinds, variants = _order(groups)
   fig, axes = plots.grid(len(kinds), len(PANELS), width=3.6, height=2.6)
   for i, kind in enumerate(kinds):
@@ -96,11 +100,7 @@ def figure(groups, out_dir):
   handles, labels = axes[0][0].get_legend_handles_labels()
   fig.legend(handles, labels, loc='lower center', ncol=max(len(labels), 1), fontsize=8,
              frameon=False)
-  fig.tight_layout(rect=(0, 0.08, 1, 1))
-  path = os.path.join(out_dir, 'long_tier.png')
-  fig.savefig(path, dpi=plots.DPI)
-  plt.close(fig)
-  return path
+  return plots.save(fig, out_dir, 'long_tier.png', rect=(0, 0.08, 1, 1))
 
 
 def _spread(values, spec):
@@ -181,17 +181,14 @@ def knob_table(runs):
   minutes = lambda r: f"{r['train_seconds'] / 60:.0f} min"
   rows = [row(f'FreeNeRF seed 0, {minutes(base)}', base),
           row(f'the same run at {minutes(half)}', half)]
-  knobs = [r for r in data.in_part(runs, 'long_knobs') if r['scene_kind'] == 'dtu']
-  rows += [row(knob_label(r), r) for r in sorted(knobs, key=knob_label)]
+  rows += [row(knob_label(r), r) for r in _dtu_runs(runs, 'long_knobs', knob_label)]
   return rows, base
 
 
 def knob_figure(runs, out_dir):
   """long_knobs.png: test and object PSNR vs training time of each knob run and of FreeNeRF seed
   0, with the range of FreeNeRF's seeds as a band (DTU-like scene); None without knob runs."""
-  import matplotlib.pyplot as plt  # pylint: disable=g-import-not-at-top
-  knobs = sorted((r for r in data.in_part(runs, 'long_knobs') if r['scene_kind'] == 'dtu'),
-                 key=knob_label)
+  knobs = _dtu_runs(runs, 'long_knobs', knob_label)
   if not knobs:
     return None
   seeds = seed_groups(runs).get(('dtu', 'freenerf'), [])
@@ -214,19 +211,14 @@ def knob_figure(runs, out_dir):
     plots.min_span(ax)
   handles, labels = axes[0][0].get_legend_handles_labels()
   fig.legend(handles, labels, loc='lower center', ncol=3, fontsize=8, frameon=False)
-  fig.tight_layout(rect=(0, 0.14, 1, 1))
-  path = os.path.join(out_dir, 'long_knobs.png')
-  fig.savefig(path, dpi=plots.DPI)
-  plt.close(fig)
-  return path
+  return plots.save(fig, out_dir, 'long_knobs.png', rect=(0, 0.14, 1, 1))
 
 
 def fixed_ratio_table(runs):
   """The paper's Fig. 2 on the DTU-like scene: rows of [visible share, seeds, steps, then each
   PANELS column's final value], the fixed-mask runs by share, then mip-NeRF (100 % visible, the
   seeds' mean and values)."""
-  fixed = sorted((r for r in data.in_part(runs, 'long_fixed_ratio') if r['scene_kind'] == 'dtu'),
-                 key=lambda r: r['fixed_ratio'])
+  fixed = _dtu_runs(runs, 'long_fixed_ratio', lambda r: r['fixed_ratio'])
   mip = seed_groups(runs).get(('dtu', 'mipnerf'), [])
   rows = [[f"{r['fixed_ratio']:.0%}", 1, f"{r['step']:.0f}"]
           + [_spread([r.get(key)], data.FORMATS[key][1]) for key, _ in PANELS] for r in fixed]
@@ -240,9 +232,7 @@ def fixed_ratio_table(runs):
 def fixed_ratio_figure(runs, out_dir):
   """long_fixed_ratio.png: final test and object PSNR vs the visible share, mip-NeRF's seeds at
   100 % (mean, range as an error bar); None without fixed-mask runs."""
-  import matplotlib.pyplot as plt  # pylint: disable=g-import-not-at-top
-  fixed = sorted((r for r in data.in_part(runs, 'long_fixed_ratio') if r['scene_kind'] == 'dtu'),
-                 key=lambda r: r['fixed_ratio'])
+  fixed = _dtu_runs(runs, 'long_fixed_ratio', lambda r: r['fixed_ratio'])
   if not fixed:
     return None
   mip = seed_groups(runs).get(('dtu', 'mipnerf'), [])
@@ -260,11 +250,7 @@ def fixed_ratio_figure(runs, out_dir):
                   label=f'mip-NeRF, {len(values)} seed{"s" * (len(values) > 1)}')
     plots.style_axes(ax, 'dtu, 3 views, 16 min', 'visible frequency share', 'final ' + label)
     plots.min_span(ax)
-  fig.tight_layout()
-  path = os.path.join(out_dir, 'long_fixed_ratio.png')
-  fig.savefig(path, dpi=plots.DPI)
-  plt.close(fig)
-  return path
+  return plots.save(fig, out_dir, 'long_fixed_ratio.png')
 
 
 def _markdown_table(header, rows):

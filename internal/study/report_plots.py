@@ -25,9 +25,11 @@ def grid(nrows, ncols, width=3.4, height=2.5):
   return fig, axes
 
 
-def _save(fig, out_dir, name):
+def save(fig, out_dir, name, rect=(0, 0, 1, 1)):
+  """Writes `fig` as out_dir/name, laid out within `rect` (room left for a legend below), and
+  closes it; returns the path."""
   path = os.path.join(out_dir, name)
-  fig.tight_layout()
+  fig.tight_layout(rect=rect)
   fig.savefig(path, dpi=DPI)
   plt.close(fig)
   return path
@@ -90,7 +92,7 @@ def quality_vs_time(chosen, out_dir):
         ax.text(0.5, 0.5, 'no runs', ha='center', va='center', transform=ax.transAxes, fontsize=8)
       _style_time_axes(ax, f'{kind}, {v} views')
   fig.suptitle('Test PSNR vs training wall time', fontsize=10)
-  return _save(fig, out_dir, 'quality_vs_time.png')
+  return save(fig, out_dir, 'quality_vs_time.png')
 
 
 def _noise_band(ax, run, noise):
@@ -121,7 +123,7 @@ def knob(chosen, part, base_value, out_dir, noise=None):
         _curve(ax, chosen[(kind, value)], color=color, label=f'{name} {value}{note}')
     _style_time_axes(ax, f'{kind}, 3 views')
   fig.suptitle(f'Test PSNR vs training wall time by {name} (FreeNeRF)', fontsize=10)
-  return _save(fig, out_dir, f'knob_{part}.png')
+  return save(fig, out_dir, f'knob_{part}.png')
 
 
 def _pareto_panel(ax, xs, ys, front, xlabel, title):
@@ -145,7 +147,7 @@ def pareto(panels, title, render, out_dir):
     _pareto_panel(axes[0][j], xs, ys, front, xlabel,
                   f'{kind}, 3 views' + ('' if render else ' (every eval)'))
   fig.suptitle(title + (' (final PSNR of each run)' if render else ''), fontsize=10)
-  return _save(fig, out_dir, 'pareto_render.png' if render else 'pareto_train.png')
+  return save(fig, out_dir, 'pareto_render.png' if render else 'pareto_train.png')
 
 
 def _line_panel(ax, chosen, kinds, key, xlabel, ylabel):
@@ -183,7 +185,7 @@ def fixed_ratio(chosen, kinds, out_dir):
       if reference and data.finite(reference.get(key)):
         ax.axhline(reference[key], color=color, linestyle='--', linewidth=0.9)
   fig.suptitle('Fixed frequency mask: quality and depth error vs visible fraction', fontsize=10)
-  return _save(fig, out_dir, 'claim1_fixed_ratio.png')
+  return save(fig, out_dir, 'claim1_fixed_ratio.png')
 
 
 def view_gaps(gaps, kinds, views, means, out_dir):
@@ -198,7 +200,7 @@ def view_gaps(gaps, kinds, views, means, out_dir):
   ax.set_xticks(views)
   style_axes(ax, 'Final PSNR gap vs views', 'number of training views',
               'PSNR gap FreeNeRF - mip-NeRF (dB)')
-  return _save(fig, out_dir, 'claim2_views.png')
+  return save(fig, out_dir, 'claim2_views.png')
 
 
 def reg_length(chosen, kinds, out_dir):
@@ -208,7 +210,7 @@ def reg_length(chosen, kinds, out_dir):
   _line_panel(axes[0][0], chosen, kinds, 'psnr', xlabel, 'final test PSNR (dB)')
   _line_panel(axes[0][1], chosen, kinds, 'lpips', xlabel, 'final test LPIPS')
   fig.suptitle('Regularization length: PSNR vs LPIPS', fontsize=10)
-  return _save(fig, out_dir, 'claim3_reg_length.png')
+  return save(fig, out_dir, 'claim3_reg_length.png')
 
 
 def _bars(ax, groups, series, values, ylabel, title):
@@ -245,7 +247,7 @@ def occ(chosen, kinds, mults, out_dir):
     _bars(axes[0][j], kinds, series, {k: r.get(key) for k, r in chosen.items()}, ylabel,
           data.FORMATS[key][0])
   fig.suptitle('Near-camera floaters with and without L_occ (final eval)', fontsize=10)
-  return _save(fig, out_dir, 'claim4_occ.png')
+  return save(fig, out_dir, 'claim4_occ.png')
 
 
 def mask_order(chosen, groups, out_dir):
@@ -256,4 +258,4 @@ def mask_order(chosen, groups, out_dir):
         {(c[:2], c[2]): r['psnr'] for c, r in chosen.items()}, 'final test PSNR (dB)',
         'Final PSNR by mask order')
   # Bars start at 0 dB: a gap of a few tenths stays as small as it is (the table has its value).
-  return _save(fig, out_dir, 'claim5_mask_order.png')
+  return save(fig, out_dir, 'claim5_mask_order.png')
