@@ -91,6 +91,9 @@ def test_regnerf_anneals_its_depth_smoothness_over_the_papers_share_of_the_run()
   config, reference = _config(main, max_steps=880), _config(diagnostic, max_steps=880)
   assert reference.depth_tv_anneal_steps == 300  # 512 of a 1500-step run, stretched to 880.
   assert config.depth_tv_anneal_steps == round(880 * 0.0117) == 10
+  bindings = plan.schedule_bindings(plan.LONG_SCALE, 880, reference, 0.0117)
+  assert [b for b in bindings if 'depth_tv_anneal_steps' in b] == [
+      'Config.depth_tv_anneal_steps = 10']  # One binding: the saved config.gin is unambiguous.
   # Nothing else changes: the same weights, warm-up and sample-space anneal.
   for name in ('depth_tv_mult', 'depth_tv_mult_final', 'lr_delay_steps', 'anneal_near_far_steps'):
     assert getattr(config, name) == getattr(reference, name)

@@ -296,17 +296,20 @@ def run_bindings(run, scale, data_folder, run_dir):
   return bindings + _data_bindings(run, scale, data_folder) + _freenerf_bindings(k)
 
 
-def schedule_bindings(scale, max_steps, config):
+def schedule_bindings(scale, max_steps, config, tv_anneal_fraction=None):
   """The warm-up and RegNeRF anneal lengths (SCHEDULE_LENGTHS) of a run of max_steps: fixed
   CPU-scale ones, or `config`'s (the paper config's) stretched by
-  max_steps / Scale.schedule_reference_steps."""
+  max_steps / Scale.schedule_reference_steps; the depth smoothness anneal over
+  `tv_anneal_fraction` of max_steps when given."""
   if scale.schedule_reference_steps is None:
-    lengths = CPU_SCHEDULE_LENGTHS
+    lengths = dict(zip(SCHEDULE_LENGTHS, CPU_SCHEDULE_LENGTHS))
   else:
     stretch = max_steps / scale.schedule_reference_steps
-    lengths = [max(1, round(getattr(config, name) * stretch)) if getattr(config, name) else 0
-               for name in SCHEDULE_LENGTHS]
-  return [f'Config.{name} = {length}' for name, length in zip(SCHEDULE_LENGTHS, lengths)]
+    lengths = {name: max(1, round(getattr(config, name) * stretch)) if getattr(config, name)
+               else 0 for name in SCHEDULE_LENGTHS}
+  if tv_anneal_fraction is not None:
+    lengths['depth_tv_anneal_steps'] = max(1, round(tv_anneal_fraction * max_steps))
+  return [f'Config.{name} = {length}' for name, length in lengths.items()]
 
 
 def depth_tv_scale(kind, width):
@@ -342,8 +345,7 @@ def run_config(run, scale, folders, run_dir, max_steps, extra=()):
   bindings = run_bindings(run, scale, folders[run.kind], run_dir) + [
       f'Config.max_steps = {max_steps}']
   paper = configs.load_config(config_files(run), bindings)
-  bindings += schedule_bindings(scale, max_steps, paper) + _tv_bindings(run, scale, paper)
-  if run.knobs.method == 'regnerf' and run.knobs.tv_anneal_fraction is not None:
-    steps = max(1, round(run.knobs.tv_anneal_fraction * max_steps))
-    bindings += [f'Config.depth_tv_anneal_steps = {steps}']  # After schedule_bindings: wins.
+  tv_anneal = run.knobs.tv_anneal_fraction if run.knobs.method == 'regnerf' else None
+  bindings += (schedule_bindings(scale, max_steps, paper, tv_anneal)
+               + _tv_bindings(run, scale, paper))
   return configs.load_config(config_files(run), bindings + list(extra))
