@@ -79,7 +79,7 @@ def test_the_table_gives_final_and_half_budget_values_per_seed():
 
 def test_the_knob_table_gives_each_knobs_gain_over_freenerf_seed_0_in_the_same_time():
   runs = report_data.group_runs([report_data.parse_row(r) for r in ROWS + KNOB_ROWS])
-  rows, base = report_long.knob_table(runs)
+  rows, base = report_long.knob_table(runs, report_long.seed_groups(runs))
   assert base['run'] == 'free0'
   assert [r[0] for r in rows] == ['FreeNeRF seed 0, 9 min', 'the same run at 4 min',
                                   '96 samples', 'bfloat16 matmuls']
@@ -100,7 +100,7 @@ def test_a_knob_run_that_changes_no_long_knob_is_refused():
 
 def test_the_fixed_ratio_table_puts_mipnerf_at_full_visibility():
   runs = report_data.group_runs([report_data.parse_row(r) for r in ROWS + RATIO_ROWS])
-  rows = report_long.fixed_ratio_table(runs)
+  rows = report_long.fixed_ratio_table(runs, report_long.seed_groups(runs))
   assert [r[0] for r in rows] == ['10%', '75%', '100 % (mip-NeRF)']
   assert rows[0][1:4] == [1, '200', '11.00'] and rows[1][3] == '9.50'
   assert rows[2][1:4] == [2, '400 (400 / 400)', '8.50 (8.00 / 9.00)']

@@ -153,7 +153,7 @@ def knob_label(run):
   return KNOB_NAMES[field].format(run[field])
 
 
-def knob_table(runs):
+def knob_table(runs, groups):
   """What one knob buys on the DTU-like scene, against FreeNeRF seed 0 in the same time.
 
   Returns:
@@ -161,7 +161,7 @@ def knob_table(runs):
     and, for PSNR, the gain over the base run], the base's own row and its half-time row first;
     base is FreeNeRF seed 0's run (None: not finished, and no rows).
   """
-  seeds = seed_groups(runs).get(('dtu', 'freenerf'), [])
+  seeds = groups.get(('dtu', 'freenerf'), [])
   base = next((r for r in seeds if (r['seed'] or 0) == 0), None)
   if base is None:
     return [], None
@@ -185,13 +185,13 @@ def knob_table(runs):
   return rows, base
 
 
-def knob_figure(runs, out_dir):
+def knob_figure(runs, out_dir, groups):
   """long_knobs.png: test and object PSNR vs training time of each knob run and of FreeNeRF seed
   0, with the range of FreeNeRF's seeds as a band (DTU-like scene); None without knob runs."""
   knobs = _dtu_runs(runs, 'long_knobs', knob_label)
   if not knobs:
     return None
-  seeds = seed_groups(runs).get(('dtu', 'freenerf'), [])
+  seeds = groups.get(('dtu', 'freenerf'), [])
   fig, axes = plots.grid(1, 2, width=3.8, height=2.8)
   red = plots.METHOD_COLORS['freenerf']
   series = [('FreeNeRF seed 0', r, red) for r in seeds if not r['seed']]
@@ -214,12 +214,12 @@ def knob_figure(runs, out_dir):
   return plots.save(fig, out_dir, 'long_knobs.png', rect=(0, 0.14, 1, 1))
 
 
-def fixed_ratio_table(runs):
+def fixed_ratio_table(runs, groups):
   """The paper's Fig. 2 on the DTU-like scene: rows of [visible share, seeds, steps, then each
   PANELS column's final value], the fixed-mask runs by share, then mip-NeRF (100 % visible, the
   seeds' mean and values)."""
   fixed = _dtu_runs(runs, 'long_fixed_ratio', lambda r: r['fixed_ratio'])
-  mip = seed_groups(runs).get(('dtu', 'mipnerf'), [])
+  mip = groups.get(('dtu', 'mipnerf'), [])
   rows = [[f"{r['fixed_ratio']:.0%}", 1, f"{r['step']:.0f}"]
           + [_spread([r.get(key)], data.FORMATS[key][1]) for key, _ in PANELS] for r in fixed]
   if fixed and mip:
@@ -229,13 +229,13 @@ def fixed_ratio_table(runs):
   return rows
 
 
-def fixed_ratio_figure(runs, out_dir):
+def fixed_ratio_figure(runs, out_dir, groups):
   """long_fixed_ratio.png: final test and object PSNR vs the visible share, mip-NeRF's seeds at
   100 % (mean, range as an error bar); None without fixed-mask runs."""
   fixed = _dtu_runs(runs, 'long_fixed_ratio', lambda r: r['fixed_ratio'])
   if not fixed:
     return None
-  mip = seed_groups(runs).get(('dtu', 'mipnerf'), [])
+  mip = groups.get(('dtu', 'mipnerf'), [])
   fig, axes = plots.grid(1, 2, width=3.4, height=2.6)
   for ax, (key, label) in zip(axes[0], PANELS[:2]):
     points = [(r['fixed_ratio'], r[key]) for r in fixed if data.finite(r.get(key))]
@@ -278,8 +278,8 @@ def write_report(csv_path, out_dir):
     for key, _ in PANELS:
       header += [data.FORMATS[key][0], data.FORMATS[key][0] + ' (half)']
     lines += _markdown_table(header, table_rows(groups))
-  knob_rows, base = knob_table(runs)
-  knob_path = knob_figure(runs, out_dir) if base else None
+  knob_rows, base = knob_table(runs, groups)
+  knob_path = knob_figure(runs, out_dir, groups) if base else None
   if knob_path:
     paths.append(knob_path)
     names = [data.FORMATS[key][0] for key, _ in PANELS]
@@ -287,7 +287,7 @@ def write_report(csv_path, out_dir):
               '![test and object PSNR vs training time, one knob changed](long_knobs.png)', '']
     lines += _markdown_table(['Setting', 'Steps', 'ms/step', names[0], 'gain (dB)'] + names[1:],
                              knob_rows)
-  ratio_path = fixed_ratio_figure(runs, out_dir)
+  ratio_path = fixed_ratio_figure(runs, out_dir, groups)
   if ratio_path:
     paths.append(ratio_path)
     lines += ["## The paper's Fig. 2: a fixed share of the frequencies visible, no L_occ "
@@ -295,7 +295,7 @@ def write_report(csv_path, out_dir):
               '![final test and object PSNR vs the visible share](long_fixed_ratio.png)', '']
     lines += _markdown_table(['Visible', 'Seeds', 'Steps']
                              + [data.FORMATS[key][0] for key, _ in PANELS],
-                             fixed_ratio_table(runs))
+                             fixed_ratio_table(runs, groups))
   md_path = os.path.join(out_dir, 'results.md')
   with open(md_path, 'w') as f:
     f.write('\n'.join(lines))
