@@ -269,7 +269,8 @@ def validate_mlp(mlp, name='MLP'):
   c.at_least('net_depth_condition', 0)
   c.at_least('net_width_condition', 1)
   c.at_least('skip_layer', 1)
-  c.at_least('num_rgb_channels', 1)
+  if mlp.num_rgb_channels != 3:  # The loaders, losses and metrics are RGB.
+    c.fail('num_rgb_channels', 'the images, losses and metrics are RGB: use 3')
   c.one_of('matmul_dtype', models.MATMUL_DTYPES)
   c.one_of('kernel_init', models.KERNEL_INITS)
 

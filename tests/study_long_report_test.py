@@ -39,6 +39,8 @@ ROWS = (_rows('mip0', 'mipnerf', 0, [10, 9, 8, 8]) + _rows('mip1', 'mipnerf', 1,
         + _rows('other', 'freenerf', 0, [30, 30], 'views'))
 KNOB_ROWS = (_rows('samples', 'freenerf', 0, [9, 11, 12, 13.5], 'long_knobs', num_samples=96)
              + _rows('bf16', 'freenerf', 0, [10, 12, 13, 14.25], 'long_knobs',
+                     matmul_dtype='bfloat16')
+             + _rows('bf16_1', 'freenerf', 1, [10, 12, 14, 16.75], 'long_knobs',
                      matmul_dtype='bfloat16'))
 RATIO_ROWS = [dict(r, mask_mode='fixed', fixed_ratio=ratio, occ_reg_mult=0.0)
               for ratio, psnrs in ((0.75, [10, 9.5]), (0.1, [10, 11]))
@@ -77,18 +79,30 @@ def test_the_table_gives_final_and_half_budget_values_per_seed():
   assert rows['mip-NeRF'][5] == '8.50 (8.00 / 9.00)'
 
 
-def test_the_knob_table_gives_each_knobs_gain_over_freenerf_seed_0_in_the_same_time():
+def test_the_knob_table_sets_each_knob_run_against_freenerf_at_its_seed():
   runs = report_data.group_runs([report_data.parse_row(r) for r in ROWS + KNOB_ROWS])
   rows, base = report_long.knob_table(runs, report_long.seed_groups(runs))
-  assert base['run'] == 'free0'
-  assert [r[0] for r in rows] == ['FreeNeRF seed 0, 9 min', 'the same run at 4 min',
-                                  '96 samples', 'bfloat16 matmuls']
-  assert rows[0][3:5] == ['14.00', '+0.00']
-  assert rows[1][1] == '200' and rows[1][3:5] == ['12.00', '-2.00']  # Checkpoint 1 of free0.
-  assert rows[2][3:5] == ['13.50', '-0.50'] and rows[3][3:5] == ['14.25', '+0.25']
-  assert rows[3][5] == '10.25'  # Object PSNR of the bfloat16 run (PSNR - 4).
+  assert {s: r['run'] for s, r in base.items()} == {0: 'free0', 1: 'free1'}
+  assert [r[0] for r in rows] == ['FreeNeRF, 9 min', 'the same runs at 4 min', '96 samples',
+                                  'bfloat16 matmuls']
+  assert rows[0][1:6] == [2, '400 (400 / 400)', '650 (650 / 651)', '15.00 (14.00 / 16.00)',
+                          '+0.00 (+0.00 / +0.00)']
+  # Checkpoint 1 of each seed, against the same seed's end.
+  assert rows[1][1:3] == [2, '200 (200 / 200)']
+  assert rows[1][4:6] == ['12.00 (12.00 / 12.00)', '-3.00 (-2.00 / -4.00)']
+  assert rows[2][1:6] == [1, '400', '650', '13.50', '-0.50']  # Seed 0 only.
+  assert rows[3][4:7] == ['15.50 (14.25 / 16.75)', '+0.50 (+0.25 / +0.75)',
+                          '11.50 (10.25 / 12.75)']  # Object PSNR: PSNR - 4.
   # Knob runs never join FreeNeRF's seed curves.
   assert len(report_long.seed_groups(runs)[('dtu', 'freenerf')]) == 2
+
+
+def test_a_knob_seed_without_freenerf_at_that_seed_has_no_gain():
+  runs = report_data.group_runs([report_data.parse_row(r) for r in
+                                 ROWS[:12] + KNOB_ROWS])  # FreeNeRF: seed 0 only.
+  rows, base = report_long.knob_table(runs, report_long.seed_groups(runs))
+  assert list(base) == [0] and rows[3][0] == 'bfloat16 matmuls'
+  assert rows[3][5] == '–'
 
 
 def test_a_knob_run_that_changes_no_long_knob_is_refused():
@@ -118,7 +132,8 @@ def test_the_report_is_written(tmp_path):
   assert all(os.path.getsize(p) > 10_000 for p in paths[:3])
   text = open(paths[-1]).read()
   assert '| dtu | FreeNeRF | 2 |' in text and 'other' not in text
-  assert '| bfloat16 matmuls | 400 | 650 | 14.25 | +0.25 |' in text
+  assert ('| bfloat16 matmuls | 2 | 400 (400 / 400) | 650 (650 / 651) | 15.50 (14.25 / 16.75) '
+          '| +0.50 (+0.25 / +0.75) |') in text
   assert '| 100 % (mip-NeRF) | 2 |' in text
 
 

@@ -64,9 +64,15 @@ def test_the_long_tier_trains_at_the_scale_where_mipnerf_collapses():
 def test_each_knob_run_changes_one_knob_of_freenerf_and_comes_before_the_other_scenes():
   grid = plan.long_grid()
   knob_runs = [r for r in grid if r.parts == ('long_knobs',)]
-  assert len(knob_runs) == len(plan.LONG_KNOBS)
-  for run, (field, value) in zip(knob_runs, plan.LONG_KNOBS):
-    assert run.kind == 'dtu' and run.knobs == dataclasses.replace(plan.LONG_BASE, **{field: value})
+  assert len(knob_runs) == 2 * len(plan.LONG_KNOBS)
+  expected = [(seed, field, value) for seed in (0, 1) for field, value in plan.LONG_KNOBS]
+  for run, (seed, field, value) in zip(knob_runs, expected):  # Seed 0's knobs, then seed 1's.
+    assert run.kind == 'dtu' and run.knobs == dataclasses.replace(
+        plan.LONG_BASE, seed=seed, **{field: value})
+  # Each knob run has FreeNeRF at the same seed in the main comparison to be measured against.
+  main = {r.knobs.seed for r in grid if r.parts == ('long',) and r.kind == 'dtu'
+          and r.knobs == dataclasses.replace(plan.LONG_BASE, seed=r.knobs.seed)}
+  assert main == set(plan.LONG_KNOB_SEEDS) == {0, 1}
   assert plan.LONG_BASE.method == 'freenerf' and plan.LONG_BASE.seed == 0
   assert {('num_samples', 96), ('net_width', 256), ('matmul_dtype', 'bfloat16')} == set(
       plan.LONG_KNOBS)  # Twice the samples, twice the width, bfloat16: what the issue asks.

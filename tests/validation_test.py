@@ -8,6 +8,7 @@ import pytest
 
 from internal import configs
 from internal import experiment
+from internal import models
 from internal import validation
 
 GIN_FILES = sorted(glob.glob(os.path.join(configs.CONFIG_DIR, '*.gin')))
@@ -56,3 +57,10 @@ def test_render_compare_needs_neither_data_nor_checkpoint_dir():
     experiment.validate(configs.load_config([], PLACES[:1]))
   with pytest.raises(configs.ConfigError, match='Config.data_dir is not set'):
     experiment.validate(configs.load_config([], PLACES[1:]))
+
+
+def test_a_colour_head_that_is_not_rgb_is_refused():
+  validation.validate_mlp(models.MLP())
+  with pytest.raises(configs.ConfigError,
+                     match=r'^MLP.num_rgb_channels = 4 is not allowed; .*RGB'):
+    validation.validate_mlp(models.MLP(num_rgb_channels=4))

@@ -108,9 +108,11 @@ LONG_OCC_RANGE_SCALED = 4
 # 1500-step run's 512 steps (34 %) its depth smoothness buries the DTU-like scene under an
 # opaque sheet (part long_regnerf_anneal; docs/accuracy_vs_time.md).
 PAPER_TV_ANNEAL_FRACTION = {'dtu': 0.0117, 'llff': 0.0073, 'blender': 0.0026}
-# What one knob of FreeNeRF buys at the long tier in the same 16 min: twice the samples, twice
-# the width, bfloat16 matrix products (each against FreeNeRF seed 0 at LONG_BASE).
-LONG_KNOBS = (('num_samples', 96), ('net_width', 256), ('matmul_dtype', 'bfloat16'))
+# What one knob of FreeNeRF buys at the long tier in the same 16 min: bfloat16 matrix products,
+# twice the width, twice the samples (each against FreeNeRF at LONG_BASE with the same seed), at
+# the seeds of the main comparison so a gain is set against FreeNeRF's own seed spread.
+LONG_KNOBS = (('matmul_dtype', 'bfloat16'), ('net_width', 256), ('num_samples', 96))
+LONG_KNOB_SEEDS = (0, 1)
 
 
 def _label(knobs, base):
@@ -196,8 +198,8 @@ def long_grid(base=LONG_BASE):
   """The long tier, most telling runs first so a partial tier is already useful. On the DTU-like
   scene: the three methods (seed 0), mip-NeRF with the release's density noise, mip-NeRF and
   FreeNeRF seed 1, FreeNeRF with L_occ's M scaled to 48 samples, RegNeRF seed 1, the scaled M
-  seed 1; then what one knob of FreeNeRF seed 0 buys (LONG_KNOBS); RegNeRF with its depth
-  smoothness annealed as in a 1500-step run (34 % of it, where every other RegNeRF run takes
+  seed 1; then what one knob of FreeNeRF buys (LONG_KNOBS, seed 0 then seed 1); RegNeRF with its
+  depth smoothness annealed as in a 1500-step run (34 % of it, where every other RegNeRF run takes
   the paper's share, PAPER_TV_ANNEAL_FRACTION); then the paper's Fig. 2 on the DTU-like scene (a
   fixed share of the bands visible, no L_occ; 100 % is mip-NeRF); then the three methods (two
   seeds) on the forward-facing and object scenes."""
@@ -219,8 +221,9 @@ def long_grid(base=LONG_BASE):
   add('long_occ_range', 'dtu', occ_reg_range=LONG_OCC_RANGE_SCALED)
   add('long', 'dtu', method='regnerf', seed=1)
   add('long_occ_range', 'dtu', occ_reg_range=LONG_OCC_RANGE_SCALED, seed=1)
-  for field, value in LONG_KNOBS:
-    add('long_knobs', 'dtu', **{field: value})
+  for seed in LONG_KNOB_SEEDS:
+    for field, value in LONG_KNOBS:
+      add('long_knobs', 'dtu', seed=seed, **{field: value})
   add('long_regnerf_anneal', 'dtu', method='regnerf', paper_tv_anneal=False)
   for ratio in (0.1, 0.25, 0.5, 0.75):
     add('long_fixed_ratio', 'dtu', mask_mode='fixed', fixed_ratio=ratio, occ_reg_mult=0.0)

@@ -85,17 +85,22 @@ def figure(groups, out_dir):
   for i, kind in enumerate(kinds):
     for j, (key, label) in enumerate(PANELS):
       ax = axes[i][j]
+      drawn = False
       for name in variants:
         seed_runs = groups.get((kind, name))
         points = curve(seed_runs, key) if seed_runs else None
         if points is None:
           continue
+        drawn = True
         seconds, mean, low, high = points
         color = plots.METHOD_COLORS.get(name.split(' ')[0])
         style = '--' if ' ' in name else '-'
         ax.plot(seconds / 60, mean, style, color=color, marker='o', markersize=3,
                 label=f"{variant_name(name)}, {len(seed_runs)} seed{'s' * (len(seed_runs) > 1)}")
         ax.fill_between(seconds / 60, low, high, color=color, alpha=0.2, linewidth=0)
+      if not drawn:  # Object metrics need the DTU layout's object masks.
+        ax.text(0.5, 0.5, 'not measured on this scene', ha='center', va='center',
+                transform=ax.transAxes, fontsize=8, color='0.4')
       plots.style_axes(ax, f'{kind}, 3 views', 'training time (min)', label, legend=False)
   handles, labels = axes[0][0].get_legend_handles_labels()
   fig.legend(handles, labels, loc='lower center', ncol=max(len(labels), 1), fontsize=8,
@@ -153,64 +158,76 @@ def knob_label(run):
   return KNOB_NAMES[field].format(run[field])
 
 
+def knob_groups(runs):
+  """{knob label: [knob run of each seed]} of the DTU-like scene's knob runs, seeds ascending."""
+  groups = collections.defaultdict(list)
+  for run in _dtu_runs(runs, 'long_knobs', lambda r: (knob_label(r), r['seed'] or 0)):
+    groups[knob_label(run)].append(run)
+  return dict(groups)
+
+
 def knob_table(runs, groups):
-  """What one knob buys on the DTU-like scene, against FreeNeRF seed 0 in the same time.
+  """What one knob buys on the DTU-like scene in the same time, each knob run set against
+  FreeNeRF (LONG_BASE) at its own seed.
 
   Returns:
-    (rows, base): rows of [setting, steps, ms per step, then per PANELS column its final value
-    and, for PSNR, the gain over the base run], the base's own row and its half-time row first;
-    base is FreeNeRF seed 0's run (None: not finished, and no rows).
+    (rows, base): rows of [setting, seeds, steps, ms per step, then per PANELS column its final
+    value and, after PSNR, the gain over FreeNeRF at the same seed (each cell the mean over
+    seeds, then each seed)], FreeNeRF's own row and its half-time row first; base is
+    {seed: FreeNeRF's run} ({} when none finished, and no rows). A knob run whose seed has no
+    FreeNeRF run has no gain ('–').
   """
-  seeds = groups.get(('dtu', 'freenerf'), [])
-  base = next((r for r in seeds if (r['seed'] or 0) == 0), None)
-  if base is None:
-    return [], None
+  base = {r['seed'] or 0: r for r in groups.get(('dtu', 'freenerf'), [])}
+  if not base:
+    return [], {}
 
-  def row(label, values):
-    cells = [label, f"{values['step']:.0f}", f"{values['ms_per_step']:.0f}"]
+  def row(label, seed_values):
+    """seed_values: [(seed, run or evaluation)]."""
+    values = [v for _, v in seed_values]
+    cells = [label, len(values), _spread([v['step'] for v in values], '.0f'),
+             _spread([v['ms_per_step'] for v in values], '.0f')]
     for key, _ in PANELS:
-      value = values.get(key)
-      cells.append(format(value, data.FORMATS[key][1]) if data.finite(value) else '–')
+      cells.append(_spread([v.get(key) for v in values], data.FORMATS[key][1]))
       if key == 'psnr':
-        gain = value - base['psnr'] if data.finite(value) and data.finite(base['psnr']) else None
-        cells.append('–' if gain is None else f'{gain:+.2f}')
+        gains = [v['psnr'] - base[s]['psnr'] if s in base and data.finite(v.get('psnr'))
+                 and data.finite(base[s]['psnr']) else None for s, v in seed_values]
+        cells.append(_spread(gains, '+.2f'))
     return cells
 
-  half = dict(_half(base))
-  half.setdefault('ms_per_step', base['ms_per_step'])
-  minutes = lambda r: f"{r['train_seconds'] / 60:.0f} min"
-  rows = [row(f'FreeNeRF seed 0, {minutes(base)}', base),
-          row(f'the same run at {minutes(half)}', half)]
-  rows += [row(knob_label(r), r) for r in _dtu_runs(runs, 'long_knobs', knob_label)]
+  halves = [(s, dict(_half(r), ms_per_step=r['ms_per_step'])) for s, r in sorted(base.items())]
+  minutes = lambda values: f"{np.mean([v['train_seconds'] for _, v in values]) / 60:.0f} min"
+  full = sorted(base.items())
+  rows = [row(f'FreeNeRF, {minutes(full)}', full),
+          row(f'the same runs at {minutes(halves)}', halves)]
+  rows += [row(label, [(r['seed'] or 0, r) for r in knob_runs])
+           for label, knob_runs in knob_groups(runs).items()]
   return rows, base
 
 
 def knob_figure(runs, out_dir, groups):
-  """long_knobs.png: test and object PSNR vs training time of each knob run and of FreeNeRF seed
-  0, with the range of FreeNeRF's seeds as a band (DTU-like scene); None without knob runs."""
-  knobs = _dtu_runs(runs, 'long_knobs', knob_label)
+  """long_knobs.png: test and object PSNR vs training time of each knob and of FreeNeRF (the mean
+  over seeds as a line, their range as a band) on the DTU-like scene; None without knob runs."""
+  knobs = knob_groups(runs)
   if not knobs:
     return None
-  seeds = groups.get(('dtu', 'freenerf'), [])
+  series = [('FreeNeRF', groups.get(('dtu', 'freenerf'), []), plots.METHOD_COLORS['freenerf'])]
+  series += [(label, seed_runs, KNOB_COLORS[knob_field(seed_runs[0])])
+             for label, seed_runs in knobs.items()]
   fig, axes = plots.grid(1, 2, width=3.8, height=2.8)
-  red = plots.METHOD_COLORS['freenerf']
-  series = [('FreeNeRF seed 0', r, red) for r in seeds if not r['seed']]
-  series += [(knob_label(r), r, KNOB_COLORS[knob_field(r)]) for r in knobs]
   for ax, (key, label) in zip(axes[0], PANELS[:2]):
-    band = curve(seeds, key) if len(seeds) > 1 else None
-    if band is not None:
-      ax.fill_between(band[0] / 60, band[2], band[3], color=red, alpha=0.15, linewidth=0,
-                      label=f'FreeNeRF, range of {len(seeds)} seeds')
-    for name, run, color in series:
-      points = [(e['train_seconds'] / 60, e.get(key)) for e in run['evals']
-                if data.finite(e.get(key))]
-      if points:
-        ax.plot(*zip(*points), '-', color=color, marker='o', markersize=3, label=name)
+    for name, seed_runs, color in series:
+      points = curve(seed_runs, key) if seed_runs else None
+      if points is None:
+        continue
+      seconds, mean, low, high = points
+      ax.plot(seconds / 60, mean, '-', color=color, marker='o', markersize=3,
+              label=f"{name}, {len(seed_runs)} seed{'s' * (len(seed_runs) > 1)}")
+      ax.fill_between(seconds / 60, low, high, color=color, alpha=0.15, linewidth=0)
     plots.style_axes(ax, 'dtu, 3 views, one knob changed', 'training time (min)', label,
                      legend=False)
     plots.min_span(ax)
   handles, labels = axes[0][0].get_legend_handles_labels()
-  fig.legend(handles, labels, loc='lower center', ncol=3, fontsize=8, frameon=False)
+  fig.legend(handles, labels, loc='lower center', ncol=2, fontsize=8, frameon=False)
   return plots.save(fig, out_dir, 'long_knobs.png', rect=(0, 0.14, 1, 1))
 
 
@@ -283,10 +300,12 @@ def write_report(csv_path, out_dir):
   if knob_path:
     paths.append(knob_path)
     names = [data.FORMATS[key][0] for key, _ in PANELS]
-    lines += ['## What one knob buys in the same time (DTU-like scene, FreeNeRF seed 0)', '',
-              '![test and object PSNR vs training time, one knob changed](long_knobs.png)', '']
-    lines += _markdown_table(['Setting', 'Steps', 'ms/step', names[0], 'gain (dB)'] + names[1:],
-                             knob_rows)
+    lines += ['## What one knob buys in the same time (DTU-like scene, FreeNeRF)', '',
+              '![test and object PSNR vs training time, one knob changed](long_knobs.png)', '',
+              'Each cell: the mean over seeds, then each seed. The gain: a knob run\'s test PSNR '
+              'minus FreeNeRF\'s at the same seed.', '']
+    lines += _markdown_table(['Setting', 'Seeds', 'Steps', 'ms/step', names[0], 'gain (dB)']
+                             + names[1:], knob_rows)
   ratio_path = fixed_ratio_figure(runs, out_dir, groups)
   if ratio_path:
     paths.append(ratio_path)
