@@ -159,3 +159,17 @@ def test_a_missing_metric_leaves_a_dash():
   groups = report_long.seed_groups(runs)
   assert report_long.curve(groups[('dtu', 'mipnerf')], missing) is None
   assert report_long.table_rows(groups)[0][7] == '–'
+
+
+def test_a_scene_without_object_metrics_says_so_in_its_object_panels(tmp_path, monkeypatch):
+  figures = []
+  monkeypatch.setattr(report_long.plots, 'save',
+                      lambda fig, out_dir, name, rect=None: figures.append(fig) or name)
+  llff = [dict(r, scene_kind='llff', object_psnr='', object_depth_median_rel='')
+          for r in _rows('llff0', 'freenerf', 0, [15, 16])]
+  runs = report_data.group_runs([report_data.parse_row(r) for r in ROWS + llff])
+  report_long.figure(report_long.seed_groups(runs), str(tmp_path))
+  (fig,) = figures
+  texts = [[t.get_text() for t in ax.texts] for ax in fig.axes]
+  assert [ax.get_title() for ax in fig.axes] == ['dtu, 3 views'] * 3 + ['llff, 3 views'] * 3
+  assert texts == [[], [], [], [], ['not measured on this scene'], ['not measured on this scene']]
