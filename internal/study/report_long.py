@@ -103,9 +103,11 @@ def figure(groups, out_dir):
                 transform=ax.transAxes, fontsize=8, color='0.4')
       plots.style_axes(ax, f'{kind}, 3 views', 'training time (min)', label, legend=False)
   handles, labels = axes[0][0].get_legend_handles_labels()
-  fig.legend(handles, labels, loc='lower center', ncol=max(len(labels), 1), fontsize=8,
-             frameon=False)
-  return plots.save(fig, out_dir, 'long_tier.png', rect=(0, 0.08, 1, 1))
+  ncol = 3  # Wider rows of labels run past the figure's edges.
+  fig.legend(handles, labels, loc='lower center', ncol=ncol, fontsize=8, frameon=False)
+  legend_inches = 0.1 + 0.2 * -(-len(labels) // ncol)
+  return plots.save(fig, out_dir, 'long_tier.png',
+                    rect=(0, legend_inches / fig.get_figheight(), 1, 1))
 
 
 def _spread(values, spec):
@@ -161,9 +163,9 @@ def knob_label(run):
 def knob_groups(runs):
   """{knob label: [knob run of each seed]} of the DTU-like scene's knob runs, seeds ascending."""
   groups = collections.defaultdict(list)
-  for run in _dtu_runs(runs, 'long_knobs', lambda r: (knob_label(r), r['seed'] or 0)):
+  for run in _dtu_runs(runs, 'long_knobs', lambda r: r['seed'] or 0):
     groups[knob_label(run)].append(run)
-  return dict(groups)
+  return dict(sorted(groups.items()))
 
 
 def knob_table(runs, groups):
