@@ -171,5 +171,6 @@ def test_a_scene_without_object_metrics_says_so_in_its_object_panels(tmp_path, m
   report_long.figure(report_long.seed_groups(runs), str(tmp_path))
   (fig,) = figures
   texts = [[t.get_text() for t in ax.texts] for ax in fig.axes]
-  assert [ax.get_title() for ax in fig.axes] == ['dtu, 3 views'] * 3 + ['llff, 3 views'] * 3
+  assert [ax.get_title() for ax in fig.axes] == (
+      ['DTU-like (dtu), 3 views'] * 3 + ['forward-facing (llff), 3 views'] * 3)
   assert texts == [[], [], [], [], ['not measured on this scene'], ['not measured on this scene']]

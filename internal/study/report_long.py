@@ -21,6 +21,9 @@ LONG_PARTS = ('long', 'long_noise', 'long_occ_range', 'long_regnerf_anneal')
 KNOB_NAMES = {'num_samples': '{} samples', 'net_width': 'width {}', 'matmul_dtype': '{} matmuls'}
 # One colour per knob, none a method's or a scene kind's (report_plots).
 KNOB_COLORS = {'num_samples': 'tab:orange', 'net_width': 'tab:cyan', 'matmul_dtype': 'tab:pink'}
+# The figure's name of each scene kind (its rows), with the kind the tables use.
+SCENE_TITLES = {'dtu': 'DTU-like (dtu)', 'llff': 'forward-facing (llff)',
+                'blender': 'object on white (blender)'}
 # The panels of the figure: column, axis label.
 PANELS = (('psnr', 'test PSNR (dB)'), ('object_psnr', 'object PSNR (dB)'),
           ('object_depth_median_rel', 'object depth error (median rel.)'))
@@ -101,7 +104,8 @@ def figure(groups, out_dir):
       if not drawn:  # Object metrics need the DTU layout's object masks.
         ax.text(0.5, 0.5, 'not measured on this scene', ha='center', va='center',
                 transform=ax.transAxes, fontsize=8, color='0.4')
-      plots.style_axes(ax, f'{kind}, 3 views', 'training time (min)', label, legend=False)
+      plots.style_axes(ax, f'{SCENE_TITLES.get(kind, kind)}, 3 views', 'training time (min)',
+                       label, legend=False)
   handles, labels = axes[0][0].get_legend_handles_labels()
   ncol = 3  # Wider rows of labels run past the figure's edges.
   fig.legend(handles, labels, loc='lower center', ncol=ncol, fontsize=8, frameon=False)
