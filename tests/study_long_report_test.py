@@ -161,16 +161,24 @@ def test_a_missing_metric_leaves_a_dash():
   assert report_long.table_rows(groups)[0][7] == '–'
 
 
-def test_a_scene_without_object_metrics_says_so_in_its_object_panels(tmp_path, monkeypatch):
+def test_figure_rows_dtu_first_with_every_rows_curves_in_the_legend(tmp_path, monkeypatch):
   figures = []
   monkeypatch.setattr(report_long.plots, 'save',
                       lambda fig, out_dir, name, rect=None: figures.append(fig) or name)
-  llff = [dict(r, scene_kind='llff', object_psnr='', object_depth_median_rel='')
-          for r in _rows('llff0', 'freenerf', 0, [15, 16])]
-  runs = report_data.group_runs([report_data.parse_row(r) for r in ROWS + llff])
+  no_objects = dict(object_psnr='', object_depth_median_rel='')
+  llff = [dict(r, scene_kind='llff', **no_objects) for r in _rows('llff0', 'freenerf', 0, [15, 16])]
+  blender = [dict(r, scene_kind='blender', **no_objects)
+             for r in _rows('blender0', 'regnerf', 0, [17, 18])]
+  runs = report_data.group_runs([report_data.parse_row(r) for r in ROWS + llff + blender])
   report_long.figure(report_long.seed_groups(runs), str(tmp_path))
   (fig,) = figures
-  texts = [[t.get_text() for t in ax.texts] for ax in fig.axes]
-  assert [ax.get_title() for ax in fig.axes] == (
-      ['DTU-like (dtu), 3 views'] * 3 + ['forward-facing (llff), 3 views'] * 3)
-  assert texts == [[], [], [], [], ['not measured on this scene'], ['not measured on this scene']]
+  axes = fig.axes[:9]
+  assert [ax.get_title() for ax in axes] == (
+      ['DTU-like (dtu), 3 views'] * 3 + ['forward-facing (llff), 3 views'] * 3
+      + ['object on white (blender), 3 views'] * 3)
+  texts = [[t.get_text() for t in ax.texts] for ax in axes]
+  unmeasured = ['not measured on this scene']
+  assert texts == [[], [], [], [], unmeasured, unmeasured, [], unmeasured, unmeasured]
+  (legend,) = fig.legends
+  assert [t.get_text() for t in legend.get_texts()] == [
+      'mip-NeRF, 2 seeds', 'FreeNeRF, 1 - 2 seeds', 'FreeNeRF (M=4), 1 seed', 'RegNeRF, 1 seed']

@@ -21,7 +21,7 @@ LONG_PARTS = ('long', 'long_noise', 'long_occ_range', 'long_regnerf_anneal')
 KNOB_NAMES = {'num_samples': '{} samples', 'net_width': 'width {}', 'matmul_dtype': '{} matmuls'}
 # One colour per knob, none a method's or a scene kind's (report_plots).
 KNOB_COLORS = {'num_samples': 'tab:orange', 'net_width': 'tab:cyan', 'matmul_dtype': 'tab:pink'}
-# The figure's name of each scene kind (its rows), with the kind the tables use.
+# The figure's name of each scene kind (its rows, in this order), with the kind the tables use.
 SCENE_TITLES = {'dtu': 'DTU-like (dtu)', 'llff': 'forward-facing (llff)',
                 'blender': 'object on white (blender)'}
 # The panels of the figure: column, axis label.
@@ -80,10 +80,20 @@ def _dtu_runs(runs, part, key):
   return sorted((r for r in data.in_part(runs, part) if r['scene_kind'] == 'dtu'), key=key)
 
 
+def _legend_label(name, seed_counts):
+  """'FreeNeRF, 2 seeds'; 'mip-NeRF, 1 - 2 seeds' when its scenes have different seed counts."""
+  low, high = min(seed_counts), max(seed_counts)
+  counts = f'{low}' if low == high else f'{low} - {high}'
+  return f"{variant_name(name)}, {counts} seed{'s' * (high > 1)}"
+
+
 def figure(groups, out_dir):
   """long_tier.png: a row per scene kind, a panel per PANELS column; one colour per method
   (FreeNeRF's M variant dashed), the seed range as a band; the legend below the figure."""
-  kinds, variants = _order(groups)
+  _, variants = _order(groups)
+  kinds = data.ordered({k for k, _ in groups}, tuple(SCENE_TITLES))
+  labels = {name: _legend_label(name, [len(runs) for (_, v), runs in groups.items() if v == name])
+            for name in variants}
   fig, axes = plots.grid(len(kinds), len(PANELS), width=3.6, height=2.6)
   for i, kind in enumerate(kinds):
     for j, (key, label) in enumerate(PANELS):
@@ -99,17 +109,21 @@ def figure(groups, out_dir):
         color = plots.METHOD_COLORS.get(name.split(' ')[0])
         style = '--' if ' ' in name else '-'
         ax.plot(seconds / 60, mean, style, color=color, marker='o', markersize=3,
-                label=f"{variant_name(name)}, {len(seed_runs)} seed{'s' * (len(seed_runs) > 1)}")
+                label=labels[name])
         ax.fill_between(seconds / 60, low, high, color=color, alpha=0.2, linewidth=0)
       if not drawn:  # Object metrics need the DTU layout's object masks.
         ax.text(0.5, 0.5, 'not measured on this scene', ha='center', va='center',
                 transform=ax.transAxes, fontsize=8, color='0.4')
       plots.style_axes(ax, f'{SCENE_TITLES.get(kind, kind)}, 3 views', 'training time (min)',
                        label, legend=False)
-  handles, labels = axes[0][0].get_legend_handles_labels()
+  legend = {}  # Every row's curves, each variant once: a variant may run on one scene only.
+  for ax in fig.axes:
+    for handle, text in zip(*ax.get_legend_handles_labels()):
+      legend.setdefault(text, handle)
   ncol = 3  # Wider rows of labels run past the figure's edges.
-  fig.legend(handles, labels, loc='lower center', ncol=ncol, fontsize=8, frameon=False)
-  legend_inches = 0.1 + 0.2 * -(-len(labels) // ncol)
+  fig.legend(list(legend.values()), list(legend), loc='lower center', ncol=ncol, fontsize=8,
+             frameon=False)
+  legend_inches = 0.1 + 0.2 * -(-len(legend) // ncol)
   return plots.save(fig, out_dir, 'long_tier.png',
                     rect=(0, legend_inches / fig.get_figheight(), 1, 1))
 
