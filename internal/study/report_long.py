@@ -21,7 +21,7 @@ LONG_PARTS = ('long', 'long_noise', 'long_occ_range', 'long_regnerf_anneal')
 KNOB_NAMES = {'num_samples': '{} samples', 'net_width': 'width {}', 'matmul_dtype': '{} matmuls'}
 # One colour per knob, none a method's or a scene kind's (report_plots).
 KNOB_COLORS = {'num_samples': 'tab:orange', 'net_width': 'tab:cyan', 'matmul_dtype': 'tab:pink'}
-# The figure's name of each scene kind (its rows, in this order), with the kind the tables use.
+# The figure's name of each scene kind, with the kind the tables use; the report's order of kinds.
 SCENE_TITLES = {'dtu': 'DTU-like (dtu)', 'llff': 'forward-facing (llff)',
                 'blender': 'object on white (blender)'}
 # The panels of the figure: column, axis label.
@@ -70,7 +70,7 @@ def curve(seed_runs, key):
 
 
 def _order(groups):
-  kinds = data.ordered({k for k, _ in groups}, data.SCENE_ORDER)
+  kinds = data.ordered({k for k, _ in groups}, tuple(SCENE_TITLES))
   variants = data.ordered({v for _, v in groups}, data.METHOD_ORDER)
   return kinds, variants
 
@@ -90,8 +90,7 @@ def _legend_label(name, seed_counts):
 def figure(groups, out_dir):
   """long_tier.png: a row per scene kind, a panel per PANELS column; one colour per method
   (FreeNeRF's M variant dashed), the seed range as a band; the legend below the figure."""
-  _, variants = _order(groups)
-  kinds = data.ordered({k for k, _ in groups}, tuple(SCENE_TITLES))
+  kinds, variants = _order(groups)
   labels = {name: _legend_label(name, [len(runs) for (_, v), runs in groups.items() if v == name])
             for name in variants}
   fig, axes = plots.grid(len(kinds), len(PANELS), width=3.6, height=2.6)
