@@ -41,6 +41,8 @@ KNOB_ROWS = (_rows('samples', 'freenerf', 0, [9, 11, 12, 13.5], 'long_knobs', nu
              + _rows('bf16', 'freenerf', 0, [10, 12, 13, 14.25], 'long_knobs',
                      matmul_dtype='bfloat16')
              + _rows('bf16_1', 'freenerf', 1, [10, 12, 14, 16.75], 'long_knobs',
+                     matmul_dtype='bfloat16')
+             + _rows('bf16M', 'freenerf', 0, [10, 11, 12.5, 13.25], 'long_knobs_scaled_m', 4,
                      matmul_dtype='bfloat16'))
 RATIO_ROWS = [dict(r, mask_mode='fixed', fixed_ratio=ratio, occ_reg_mult=0.0)
               for ratio, psnrs in ((0.75, [10, 9.5]), (0.1, [10, 11]))
@@ -83,25 +85,31 @@ def test_the_knob_table_sets_each_knob_run_against_freenerf_at_its_seed():
   runs = report_data.group_runs([report_data.parse_row(r) for r in ROWS + KNOB_ROWS])
   rows, base = report_long.knob_table(runs, report_long.seed_groups(runs))
   assert {s: r['run'] for s, r in base.items()} == {0: 'free0', 1: 'free1'}
+  # One-knob settings first; L_occ's M is a knob too, and bfloat16 at that M adds to it or not.
   assert [r[0] for r in rows] == ['FreeNeRF, 9 min', 'the same runs at 4 min', '96 samples',
-                                  'bfloat16 matmuls']
+                                  'L_occ M = 4', 'bfloat16 matmuls',
+                                  'bfloat16 matmuls, L_occ M = 4']
   assert rows[0][1:6] == [2, '400 (400 / 400)', '650 (650 / 651)', '15.00 (14.00 / 16.00)',
                           '+0.00 (+0.00 / +0.00)']
   # Checkpoint 1 of each seed, against the same seed's end.
   assert rows[1][1:3] == [2, '200 (200 / 200)']
   assert rows[1][4:6] == ['12.00 (12.00 / 12.00)', '-3.00 (-2.00 / -4.00)']
   assert rows[2][1:6] == [1, '400', '650', '13.50', '-0.50']  # Seed 0 only.
-  assert rows[3][4:7] == ['15.50 (14.25 / 16.75)', '+0.50 (+0.25 / +0.75)',
+  assert rows[3][1:6] == [1, '400', '650', '13.00', '-1.00']
+  assert rows[4][4:7] == ['15.50 (14.25 / 16.75)', '+0.50 (+0.25 / +0.75)',
                           '11.50 (10.25 / 12.75)']  # Object PSNR: PSNR - 4.
-  # Knob runs never join FreeNeRF's seed curves.
-  assert len(report_long.seed_groups(runs)[('dtu', 'freenerf')]) == 2
+  assert rows[5][1:6] == [1, '400', '650', '13.25', '-0.75']  # Against M = 10, as every row.
+  # Knob runs never join FreeNeRF's seed curves, nor the M variant's.
+  groups = report_long.seed_groups(runs)
+  assert len(groups[('dtu', 'freenerf')]) == 2
+  assert [r['run'] for r in groups[('dtu', 'freenerf M=4')]] == ['freeM']
 
 
 def test_a_knob_seed_without_freenerf_at_that_seed_has_no_gain():
   runs = report_data.group_runs([report_data.parse_row(r) for r in
                                  ROWS[:12] + KNOB_ROWS])  # FreeNeRF: seed 0 only.
   rows, base = report_long.knob_table(runs, report_long.seed_groups(runs))
-  assert list(base) == [0] and rows[3][0] == 'bfloat16 matmuls'
+  assert list(base) == [0] and rows[3][0] == 'bfloat16 matmuls'  # No M = 4 run here.
   assert rows[3][5] == '–'
 
 
@@ -138,7 +146,8 @@ def test_the_report_is_written(tmp_path):
 
 
 def test_without_knob_or_fixed_ratio_runs_their_sections_are_left_out(tmp_path):
-  paths = report_long.write_report(_write(ROWS, str(tmp_path / 'points.csv')),
+  methods_only = [r for r in ROWS if r['parts'] != 'long_occ_range']  # M is a knob too.
+  paths = report_long.write_report(_write(methods_only, str(tmp_path / 'points.csv')),
                                    str(tmp_path / 'report'))
   assert [os.path.basename(p) for p in paths] == ['long_tier.png', 'results.md']
   text = open(paths[-1]).read()

@@ -48,7 +48,8 @@ def test_the_long_tier_trains_at_the_scale_where_mipnerf_collapses():
       assert config.freq_reg_fixed_ratio == run.knobs.fixed_ratio
     elif run.knobs.method == 'freenerf':
       assert config.freq_reg and config.freq_reg_end_ratio == 0.9 and config.occ_reg_mult == 0.01
-      expected = 4 if 'long_occ_range' in run.parts else (10 if run.kind == 'dtu' else 20)
+      scaled = {'long_occ_range', 'long_knobs_scaled_m'} & set(run.parts)
+      expected = 4 if scaled else (10 if run.kind == 'dtu' else 20)
       assert config.occ_reg_range == expected
     if run.knobs.method == 'regnerf':
       scale = (plan.LONG_SCALE.res / plan.PAPER_WIDTH[run.kind]) ** 2
@@ -79,6 +80,18 @@ def test_each_knob_run_changes_one_knob_of_freenerf_and_comes_before_the_other_s
   first_other_scene = min(i for i, r in enumerate(grid) if r.kind != 'dtu')
   assert all(i < first_other_scene for i, r in enumerate(grid)
              if r.parts[0] in ('long_knobs', 'long_regnerf_anneal', 'long_fixed_ratio'))
+
+
+def test_a_knob_at_the_scaled_m_comes_last_with_its_float32_twin_earlier():
+  grid = plan.long_grid()
+  scaled = [r for r in grid if r.parts == ('long_knobs_scaled_m',)]
+  assert grid[-len(scaled):] == scaled  # Added after the tier ran: resumes keep their order.
+  assert [r.knobs for r in scaled] == [
+      dataclasses.replace(plan.LONG_BASE, occ_reg_range=plan.LONG_OCC_RANGE_SCALED,
+                          **{field: value}) for field, value in plan.LONG_KNOBS_AT_SCALED_M]
+  assert set(plan.LONG_KNOBS_AT_SCALED_M) <= set(plan.LONG_KNOBS)
+  twin = dataclasses.replace(plan.LONG_BASE, occ_reg_range=plan.LONG_OCC_RANGE_SCALED)
+  assert [r.parts for r in grid if r.knobs == twin] == [('long_occ_range',)]
 
 
 def test_regnerf_anneals_its_depth_smoothness_over_the_papers_share_of_the_run():

@@ -23,7 +23,8 @@ BASELINE_METHODS = ('mipnerf', 'regnerf', 'freenerf')  # Part 'baselines', on th
 # The study's parts (comparisons), as default_grid names them.
 PARTS = ('views', 'samples', 'batch', 'width', 'precision', 'occ', 'mask_order', 'regnerf',
          'regnerf_tv', 'reg_length', 'fixed_ratio', 'occ_range', 'seeds', 'baselines', 'long',
-         'long_noise', 'long_occ_range', 'long_knobs', 'long_regnerf_anneal', 'long_fixed_ratio')
+         'long_noise', 'long_occ_range', 'long_knobs', 'long_regnerf_anneal', 'long_fixed_ratio',
+         'long_knobs_scaled_m')
 TIERS = ('quick', 'default', 'long')
 # The width the paper trains each kind at (DTU 1600 / 4, LLFF 4032 / 8, Blender 800 / 2): RegNeRF's
 # depth smoothness weights were tuned for its pixel spacing.
@@ -113,6 +114,9 @@ PAPER_TV_ANNEAL_FRACTION = {'dtu': 0.0117, 'llff': 0.0073, 'blender': 0.0026}
 # the seeds of the main comparison so a gain is set against FreeNeRF's own seed spread.
 LONG_KNOBS = (('matmul_dtype', 'bfloat16'), ('net_width', 256), ('num_samples', 96))
 LONG_KNOB_SEEDS = (0, 1)
+# Whether a knob's gain adds to that of L_occ's M scaled to 48 samples (one seed): at M = 10
+# bfloat16 ends where float32 at the scaled M does (docs/accuracy_vs_time.md).
+LONG_KNOBS_AT_SCALED_M = (('matmul_dtype', 'bfloat16'),)
 
 
 def _label(knobs, base):
@@ -202,7 +206,8 @@ def long_grid(base=LONG_BASE):
   depth smoothness annealed as in a 1500-step run (34 % of it, where every other RegNeRF run takes
   the paper's share, PAPER_TV_ANNEAL_FRACTION); then the paper's Fig. 2 on the DTU-like scene (a
   fixed share of the bands visible, no L_occ; 100 % is mip-NeRF); then the three methods (two
-  seeds) on the forward-facing and object scenes."""
+  seeds) on the forward-facing and object scenes; last, LONG_KNOBS_AT_SCALED_M (appended, so a
+  tier trained before it resumes in its own order)."""
   runs = []
 
   def add(part, kind, paper_tv_anneal=True, **changes):
@@ -231,6 +236,8 @@ def long_grid(base=LONG_BASE):
     for seed in (0, 1):
       for method in ('mipnerf', 'freenerf', 'regnerf'):
         add('long', kind, method=method, seed=seed)
+  for field, value in LONG_KNOBS_AT_SCALED_M:
+    add('long_knobs_scaled_m', 'dtu', occ_reg_range=LONG_OCC_RANGE_SCALED, **{field: value})
   return runs
 
 

@@ -17,6 +17,8 @@ from internal.study import report_plots as plots
 
 # The curves of the main figure.
 LONG_PARTS = ('long', 'long_noise', 'long_occ_range', 'long_regnerf_anneal')
+# The knob table's runs: one knob, L_occ's M, a knob at that M.
+KNOB_PARTS = ('long_knobs', 'long_occ_range', 'long_knobs_scaled_m')
 # How the knob table names a LONG_KNOBS run.
 KNOB_NAMES = {'num_samples': '{} samples', 'net_width': 'width {}', 'matmul_dtype': '{} matmuls'}
 # One colour per knob, none a method's or a scene kind's (report_plots).
@@ -75,9 +77,9 @@ def _order(groups):
   return kinds, variants
 
 
-def _dtu_runs(runs, part, key):
-  """The DTU-like scene's runs of a part, sorted by `key`."""
-  return sorted((r for r in data.in_part(runs, part) if r['scene_kind'] == 'dtu'), key=key)
+def _dtu_runs(runs, parts, key):
+  """The DTU-like scene's runs of any of `parts`, sorted by `key`."""
+  return sorted((r for r in data.in_part(runs, *parts) if r['scene_kind'] == 'dtu'), key=key)
 
 
 def _legend_label(name, seed_counts):
@@ -115,16 +117,21 @@ def figure(groups, out_dir):
                 transform=ax.transAxes, fontsize=8, color='0.4')
       plots.style_axes(ax, f'{SCENE_TITLES.get(kind, kind)}, 3 views', 'training time (min)',
                        label, legend=False)
-  legend = {}  # Every row's curves, each variant once: a variant may run on one scene only.
+  # Three labels a row: wider rows run past the figure's edges.
+  return plots.save(fig, out_dir, 'long_tier.png', rect=_legend_below(fig, ncol=3))
+
+
+def _legend_below(fig, ncol):
+  """Puts one legend of every panel's curves (each label once: a curve may be on one row only)
+  below the figure; returns the rect (left, bottom, right, top) that leaves it room."""
+  legend = {}
   for ax in fig.axes:
     for handle, text in zip(*ax.get_legend_handles_labels()):
       legend.setdefault(text, handle)
-  ncol = 3  # Wider rows of labels run past the figure's edges.
   fig.legend(list(legend.values()), list(legend), loc='lower center', ncol=ncol, fontsize=8,
              frameon=False)
   legend_inches = 0.1 + 0.2 * -(-len(legend) // ncol)
-  return plots.save(fig, out_dir, 'long_tier.png',
-                    rect=(0, legend_inches / fig.get_figheight(), 1, 1))
+  return (0, legend_inches / fig.get_figheight(), 1, 1)
 
 
 def _spread(values, spec):
@@ -163,31 +170,35 @@ def _half(run):
   return min(run['evals'], key=lambda e: abs(e['train_seconds'] - target))
 
 
-def knob_field(run):
-  """The LONG_KNOBS field a run changes."""
-  for field, value in plan.LONG_KNOBS:
-    if data.same(run.get(field), value):
-      return field
-  raise ValueError(f"run {run['run']} changes none of the long tier's knobs {plan.LONG_KNOBS}")
+def knob_fields(run):
+  """The LONG_KNOBS fields a run changes."""
+  return [field for field, value in plan.LONG_KNOBS if data.same(run.get(field), value)]
 
 
 def knob_label(run):
-  """'96 samples', 'width 256', 'bfloat16 matmuls': the LONG_KNOBS setting a run changes."""
-  field = knob_field(run)
-  return KNOB_NAMES[field].format(run[field])
+  """'96 samples', 'L_occ M = 4', 'bfloat16 matmuls, L_occ M = 4': what a knob run (or FreeNeRF
+  with L_occ's M changed) changes of FreeNeRF."""
+  names = [KNOB_NAMES[field].format(run[field]) for field in knob_fields(run)]
+  if run.get('occ_reg_range') is not None:
+    names.append(f"L_occ M = {run['occ_reg_range']}")
+  if not names:
+    raise ValueError(f"run {run['run']} changes none of the long tier's knobs {plan.LONG_KNOBS} "
+                     "and not L_occ's M")
+  return ', '.join(names)
 
 
 def knob_groups(runs):
-  """{knob label: [knob run of each seed]} of the DTU-like scene's knob runs, seeds ascending."""
+  """{knob label: [run of each seed]} of the DTU-like scene's knob runs and FreeNeRF's runs with
+  L_occ's M changed, seeds ascending; one-knob settings first."""
   groups = collections.defaultdict(list)
-  for run in _dtu_runs(runs, 'long_knobs', lambda r: r['seed'] or 0):
+  for run in _dtu_runs(runs, KNOB_PARTS, lambda r: r['seed'] or 0):
     groups[knob_label(run)].append(run)
-  return dict(sorted(groups.items()))
+  return dict(sorted(groups.items(), key=lambda item: (item[0].count(','), item[0])))
 
 
 def knob_table(runs, groups):
-  """What one knob buys on the DTU-like scene in the same time, each knob run set against
-  FreeNeRF (LONG_BASE) at its own seed.
+  """What a knob_groups setting buys on the DTU-like scene in the same time, each run set
+  against FreeNeRF (LONG_BASE) at its own seed.
 
   Returns:
     (rows, base): rows of [setting, seeds, steps, ms per step, then per PANELS column its final
@@ -224,37 +235,40 @@ def knob_table(runs, groups):
 
 
 def knob_figure(runs, out_dir, groups):
-  """long_knobs.png: test and object PSNR vs training time of each knob and of FreeNeRF (the mean
-  over seeds as a line, their range as a band) on the DTU-like scene; None without knob runs."""
+  """long_knobs.png: test and object PSNR vs training time of each knob_groups setting (L_occ's
+  M changed dashed) and of FreeNeRF (the mean over seeds as a line, their range as a band) on the
+  DTU-like scene; None without knob runs."""
   knobs = knob_groups(runs)
   if not knobs:
     return None
-  series = [('FreeNeRF', groups.get(('dtu', 'freenerf'), []), plots.METHOD_COLORS['freenerf'])]
-  series += [(label, seed_runs, KNOB_COLORS[knob_field(seed_runs[0])])
-             for label, seed_runs in knobs.items()]
+  series = [('FreeNeRF', groups.get(('dtu', 'freenerf'), []), plots.METHOD_COLORS['freenerf'],
+             '-')]
+  for label, seed_runs in knobs.items():  # L_occ's M dashed, as in the main figure.
+    fields = knob_fields(seed_runs[0])
+    series.append((label, seed_runs,
+                   KNOB_COLORS[fields[0]] if fields else plots.METHOD_COLORS['freenerf'],
+                   '--' if seed_runs[0].get('occ_reg_range') is not None else '-'))
   fig, axes = plots.grid(1, 2, width=3.8, height=2.8)
   for ax, (key, label) in zip(axes[0], PANELS[:2]):
-    for name, seed_runs, color in series:
+    for name, seed_runs, color, style in series:
       points = curve(seed_runs, key) if seed_runs else None
       if points is None:
         continue
       seconds, mean, low, high = points
-      ax.plot(seconds / 60, mean, '-', color=color, marker='o', markersize=3,
+      ax.plot(seconds / 60, mean, style, color=color, marker='o', markersize=3,
               label=f"{name}, {len(seed_runs)} seed{'s' * (len(seed_runs) > 1)}")
       ax.fill_between(seconds / 60, low, high, color=color, alpha=0.15, linewidth=0)
-    plots.style_axes(ax, 'dtu, 3 views, one knob changed', 'training time (min)', label,
+    plots.style_axes(ax, 'dtu, 3 views, FreeNeRF, knobs changed', 'training time (min)', label,
                      legend=False)
     plots.min_span(ax)
-  handles, labels = axes[0][0].get_legend_handles_labels()
-  fig.legend(handles, labels, loc='lower center', ncol=2, fontsize=8, frameon=False)
-  return plots.save(fig, out_dir, 'long_knobs.png', rect=(0, 0.14, 1, 1))
+  return plots.save(fig, out_dir, 'long_knobs.png', rect=_legend_below(fig, ncol=2))
 
 
 def fixed_ratio_table(runs, groups):
   """The paper's Fig. 2 on the DTU-like scene: rows of [visible share, seeds, steps, then each
   PANELS column's final value], the fixed-mask runs by share, then mip-NeRF (100 % visible, the
   seeds' mean and values)."""
-  fixed = _dtu_runs(runs, 'long_fixed_ratio', lambda r: r['fixed_ratio'])
+  fixed = _dtu_runs(runs, ('long_fixed_ratio',), lambda r: r['fixed_ratio'])
   mip = groups.get(('dtu', 'mipnerf'), [])
   rows = [[f"{r['fixed_ratio']:.0%}", 1, f"{r['step']:.0f}"]
           + [_spread([r.get(key)], data.FORMATS[key][1]) for key, _ in PANELS] for r in fixed]
@@ -268,7 +282,7 @@ def fixed_ratio_table(runs, groups):
 def fixed_ratio_figure(runs, out_dir, groups):
   """long_fixed_ratio.png: final test and object PSNR vs the visible share, mip-NeRF's seeds at
   100 % (mean, range as an error bar); None without fixed-mask runs."""
-  fixed = _dtu_runs(runs, 'long_fixed_ratio', lambda r: r['fixed_ratio'])
+  fixed = _dtu_runs(runs, ('long_fixed_ratio',), lambda r: r['fixed_ratio'])
   if not fixed:
     return None
   mip = groups.get(('dtu', 'mipnerf'), [])
