@@ -143,6 +143,8 @@ def test_the_report_is_written(tmp_path):
   assert ('| bfloat16 matmuls | 2 | 400 (400 / 400) | 650 (650 / 651) | 15.50 (14.25 / 16.75) '
           '| +0.50 (+0.25 / +0.75) |') in text
   assert '| 100 % (mip-NeRF) | 2 |' in text
+  # The headings the next test checks for absence.
+  assert '## What a knob buys' in text and "## The paper's Fig. 2" in text
 
 
 def test_without_knob_or_fixed_ratio_runs_their_sections_are_left_out(tmp_path):
@@ -151,7 +153,7 @@ def test_without_knob_or_fixed_ratio_runs_their_sections_are_left_out(tmp_path):
                                    str(tmp_path / 'report'))
   assert [os.path.basename(p) for p in paths] == ['long_tier.png', 'results.md']
   text = open(paths[-1]).read()
-  assert '## What one knob buys' not in text and "## The paper's Fig. 2" not in text
+  assert '## What a knob buys' not in text and "## The paper's Fig. 2" not in text
 
 
 def test_no_finished_run_is_said_plainly(tmp_path):

@@ -298,7 +298,7 @@ def fixed_ratio_figure(runs, out_dir, groups):
                                                   [max(values) - np.mean(values)]],
                   fmt='s', color=plots.METHOD_COLORS['mipnerf'], capsize=3,
                   label=f'mip-NeRF, {len(values)} seed{"s" * (len(values) > 1)}')
-    plots.style_axes(ax, 'dtu, 3 views, 16 min', 'visible frequency share', 'final ' + label)
+    plots.style_axes(ax, 'dtu, 3 views, 16 min', 'visible share of the encoding', 'final ' + label)
     plots.min_span(ax)
   return plots.save(fig, out_dir, 'long_fixed_ratio.png')
 
@@ -333,7 +333,7 @@ def write_report(csv_path, out_dir):
   if knob_path:
     paths.append(knob_path)
     names = [data.FORMATS[key][0] for key, _ in PANELS]
-    lines += ['## What one knob buys in the same time (DTU-like scene, FreeNeRF)', '',
+    lines += ['## What a knob buys in the same time (DTU-like scene, FreeNeRF)', '',
               '![test and object PSNR vs training time, one knob changed](long_knobs.png)', '',
               'Each cell: the mean over seeds, then each seed. The gain: a knob run\'s test PSNR '
               'minus FreeNeRF\'s at the same seed.', '']
@@ -342,9 +342,13 @@ def write_report(csv_path, out_dir):
   ratio_path = fixed_ratio_figure(runs, out_dir, groups)
   if ratio_path:
     paths.append(ratio_path)
-    lines += ["## The paper's Fig. 2: a fixed share of the frequencies visible, no L_occ "
+    lines += ["## The paper's Fig. 2: a fixed share of the encoding visible, no L_occ "
               '(DTU-like scene)', '',
-              '![final test and object PSNR vs the visible share](long_fixed_ratio.png)', '']
+              '![final test and object PSNR vs the visible share](long_fixed_ratio.png)', '',
+              'The share is of the encoding vector (`enc[int(D * share):] = 0`, as in the '
+              "release), over mip-NeRF's default layout [x, sin of every band, cos of every band], so "
+              'below 100 % some bands show their sine without their cosine (below 52 %, every '
+              'band that shows).', '']
     lines += _markdown_table(['Visible', 'Seeds', 'Steps']
                              + [data.FORMATS[key][0] for key, _ in PANELS],
                              fixed_ratio_table(runs, groups))
