@@ -334,7 +334,7 @@ def write_report(csv_path, out_dir):
     paths.append(knob_path)
     names = [data.FORMATS[key][0] for key, _ in PANELS]
     lines += ['## What a knob buys in the same time (DTU-like scene, FreeNeRF)', '',
-              '![test and object PSNR vs training time, one knob changed](long_knobs.png)', '',
+              '![test and object PSNR vs training time, knobs changed](long_knobs.png)', '',
               'Each cell: the mean over seeds, then each seed. The gain: a knob run\'s test PSNR '
               'minus FreeNeRF\'s at the same seed.', '']
     lines += _markdown_table(['Setting', 'Seeds', 'Steps', 'ms/step', names[0], 'gain (dB)']
