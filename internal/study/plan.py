@@ -205,7 +205,7 @@ def long_grid(base=LONG_BASE):
   seed 1; then what one knob of FreeNeRF buys (LONG_KNOBS, seed 0 then seed 1); RegNeRF with its
   depth smoothness annealed as in a 1500-step run (34 % of it, where every other RegNeRF run takes
   the paper's share, PAPER_TV_ANNEAL_FRACTION); then the paper's Fig. 2 on the DTU-like scene (a
-  fixed share of the bands visible, no L_occ; 100 % is mip-NeRF); then the three methods (two
+  fixed share of the encoding visible, no L_occ; 100 % is mip-NeRF); then the three methods (two
   seeds) on the forward-facing and object scenes; last, LONG_KNOBS_AT_SCALED_M (appended, so a
   tier trained before it resumes in its own order)."""
   runs = []

@@ -335,8 +335,8 @@ def write_report(csv_path, out_dir):
     names = [data.FORMATS[key][0] for key, _ in PANELS]
     lines += ['## What a knob buys in the same time (DTU-like scene, FreeNeRF)', '',
               '![test and object PSNR vs training time, knobs changed](long_knobs.png)', '',
-              'Each cell: the mean over seeds, then each seed. The gain: a knob run\'s test PSNR '
-              'minus FreeNeRF\'s at the same seed.', '']
+              'Each cell: the mean over seeds, then each seed. The gain: a run\'s test PSNR '
+              'minus that of FreeNeRF (the config\'s L_occ M) at the same seed.', '']
     lines += _markdown_table(['Setting', 'Seeds', 'Steps', 'ms/step', names[0], 'gain (dB)']
                              + names[1:], knob_rows)
   ratio_path = fixed_ratio_figure(runs, out_dir, groups)
@@ -346,9 +346,9 @@ def write_report(csv_path, out_dir):
               '(DTU-like scene)', '',
               '![final test and object PSNR vs the visible share](long_fixed_ratio.png)', '',
               'The share is of the encoding vector (`enc[int(D * share):] = 0`, as in the '
-              "release), over mip-NeRF's default layout [x, sin of every band, cos of every band], so "
-              'below 100 % some bands show their sine without their cosine (below 52 %, every '
-              'band that shows).', '']
+              "release), over mip-NeRF's default layout [x, sin of every band, cos of every "
+              'band], so below 100 % some bands show their sine without their cosine (below '
+              '52 %, every band that shows).', '']
     lines += _markdown_table(['Visible', 'Seeds', 'Steps']
                              + [data.FORMATS[key][0] for key, _ in PANELS],
                              fixed_ratio_table(runs, groups))
