@@ -83,17 +83,18 @@ def _dtu_runs(runs, parts, key):
 
 
 def _legend_label(name, seed_counts):
-  """'FreeNeRF, 2 seeds'; 'mip-NeRF, 1 - 2 seeds' when its scenes have different seed counts."""
+  """'FreeNeRF, 2 seeds'; 'mip-NeRF, 1 - 2 seeds' when its curves have different seed counts."""
   low, high = min(seed_counts), max(seed_counts)
   counts = f'{low}' if low == high else f'{low} - {high}'
-  return f"{variant_name(name)}, {counts} seed{'s' * (high > 1)}"
+  return f"{name}, {counts} seed{'s' * (high > 1)}"
 
 
 def figure(groups, out_dir):
   """long_tier.png: a row per scene kind, a panel per PANELS column; one colour per method
   (FreeNeRF's M variant dashed), the seed range as a band; the legend below the figure."""
   kinds, variants = _order(groups)
-  labels = {name: _legend_label(name, [len(runs) for (_, v), runs in groups.items() if v == name])
+  labels = {name: _legend_label(variant_name(name),
+                               [len(runs) for (_, v), runs in groups.items() if v == name])
             for name in variants}
   fig, axes = plots.grid(len(kinds), len(PANELS), width=3.6, height=2.6)
   for i, kind in enumerate(kinds):
@@ -256,7 +257,7 @@ def knob_figure(runs, out_dir, groups):
         continue
       seconds, mean, low, high = points
       ax.plot(seconds / 60, mean, style, color=color, marker='o', markersize=3,
-              label=f"{name}, {len(seed_runs)} seed{'s' * (len(seed_runs) > 1)}")
+              label=_legend_label(name, [len(seed_runs)]))
       ax.fill_between(seconds / 60, low, high, color=color, alpha=0.15, linewidth=0)
     plots.style_axes(ax, 'dtu, 3 views, FreeNeRF, knobs changed', 'training time (min)', label,
                      legend=False)
@@ -297,7 +298,7 @@ def fixed_ratio_figure(runs, out_dir, groups):
       ax.errorbar([1.0], [np.mean(values)], yerr=[[np.mean(values) - min(values)],
                                                   [max(values) - np.mean(values)]],
                   fmt='s', color=plots.METHOD_COLORS['mipnerf'], capsize=3,
-                  label=f'mip-NeRF, {len(values)} seed{"s" * (len(values) > 1)}')
+                  label=_legend_label('mip-NeRF', [len(values)]))
     plots.style_axes(ax, 'dtu, 3 views, 16 min', 'visible share of the encoding', 'final ' + label)
     plots.min_span(ax)
   return plots.save(fig, out_dir, 'long_fixed_ratio.png')
