@@ -20,6 +20,8 @@ gin.external_configurable(jax.nn.relu, module='jax.nn')
 
 MATMUL_DTYPES = {'float32': jnp.float32, 'bfloat16': jnp.bfloat16}
 DENSITY_NOISE_SCOPES = ('level', 'sample')
+# Backends whose kernel-gradient products take bf16 operands (see _bf16_operands_product).
+BF16_KERNEL_GRAD_BACKENDS = ('gpu', 'cuda', 'rocm', 'tpu')
 
 
 def _bf16_operands_product():
@@ -29,10 +31,11 @@ def _bf16_operands_product():
   products with float32 operands (JAX upcasts), so only the forward third of the work got faster.
   Here the input-gradient product g @ kernel^T gets bf16 operands too, and the backward pass keeps
   x rounded to bf16 (half the memory of float32). The kernel-gradient product x^T @ g takes those
-  bf16 values of x and the float32 g as float32 operands: on XLA's CPU backend a bf16 product
-  that contracts the long (samples) axis runs slower than float32 (measured 87 vs 54 ms at
-  65536x256 by 65536x256 on a 2-core AVX-512 Xeon), while the other two run ~1.5x faster.
-  Every product accumulates in float32.
+  bf16 values of x with g: as bf16 operands on GPUs and TPUs (their matrix units run bf16 at
+  twice the float32/TF32 rate or more), as float32 operands on the CPU, where a bf16 product that
+  contracts the long (samples) axis runs slower than float32 (measured 87 vs 54 ms at 65536x256 by
+  65536x256 on a 2-core AVX-512 Xeon) while the other two run ~1.5x faster. The platform is
+  `jax.default_backend()` when the gradient is traced. Every product accumulates in float32.
   """
   bf16 = jnp.bfloat16
 
@@ -54,7 +57,8 @@ def _bf16_operands_product():
     dx = jax.lax.dot_general(g.astype(bf16), kernel16, (((g.ndim - 1,), (1,)), ((), ())),
                              preferred_element_type=jnp.float32)
     lead = tuple(range(g.ndim - 1))
-    dkernel = jax.lax.dot_general(x16.astype(jnp.float32), g, ((lead, lead), ((), ())),
+    operand = bf16 if jax.default_backend() in BF16_KERNEL_GRAD_BACKENDS else jnp.float32
+    dkernel = jax.lax.dot_general(x16.astype(operand), g.astype(operand), ((lead, lead), ((), ())),
                                   preferred_element_type=jnp.float32)
     return dx.astype(x_dtype.dtype), dkernel
 
@@ -122,8 +126,8 @@ class MLP(nn.Module):
     self.view_layers = [dense(self.net_width_condition) for _ in range(self.net_depth_condition)]
     self.rgb_layer = dense(self.num_rgb_channels)
 
-  def trunk(self, x):
-    """[..., D_point] encoded points -> features [..., W], raw density [...]."""
+  def _trunk_rows(self, x):
+    """[N, D_point] encoded points -> features [N, W], raw density [N]."""
     inputs = x
     for i, layer in enumerate(self.trunk_layers):
       x = self.activation(layer(x))
@@ -131,8 +135,18 @@ class MLP(nn.Module):
         x = jnp.concatenate([x, inputs], axis=-1)
     return x, self.density_layer(x)[..., 0]
 
+  def trunk(self, x):
+    """[..., D_point] encoded points -> features [..., W], raw density [...]."""
+    lead = x.shape[:-1]
+    features, raw_density = self._trunk_rows(x.reshape(-1, x.shape[-1]))
+    return features.reshape(lead + features.shape[-1:]), raw_density.reshape(lead)
+
   def __call__(self, x, view_enc):
     """Raw outputs for samples.
+
+    The layers run on rows [N, D] (N = all samples): on XLA:CPU, products of [..., S, D] operands
+    get a transpose per layer in the backward pass, 30 % of a step at 512 rays x 48 samples
+    (benchmarks/results/release_step.md).
 
     Args:
       x: [..., S, D_point] masked encoded samples.
@@ -141,16 +155,18 @@ class MLP(nn.Module):
     Returns:
       raw_rgb [..., S, C], raw_density [..., S].
     """
-    features, raw_density = self.trunk(x)
+    lead = x.shape[:-1]
+    features, raw_density = self._trunk_rows(x.reshape(-1, x.shape[-1]))
     if view_enc is not None:
       h = self.bottleneck_layer(features)
-      view = jnp.broadcast_to(view_enc[..., None, :], h.shape[:-1] + view_enc.shape[-1:])
-      h = jnp.concatenate([h, view], axis=-1)
+      view = jnp.broadcast_to(view_enc[..., None, :], lead + view_enc.shape[-1:])
+      h = jnp.concatenate([h, view.reshape(-1, view.shape[-1])], axis=-1)
       for layer in self.view_layers:
         h = self.activation(layer(h))
     else:
       h = features
-    return self.rgb_layer(h), raw_density
+    raw_rgb = self.rgb_layer(h)
+    return raw_rgb.reshape(lead + raw_rgb.shape[-1:]), raw_density.reshape(lead)
 
 
 class EncodingBandsMixin:

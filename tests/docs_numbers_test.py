@@ -105,3 +105,16 @@ def test_the_cost_table_is_paper_costs_json():
     for column, precision in ((6, 'default'), (7, 'highest')):
       bound = rows[names[0]]['gpu'][precision]['bound']
       assert cells[column].rstrip(' |') == f'{hours(names, precision)} h ({bound})', label
+
+
+def test_the_step_speed_beside_the_release_is_the_measured_one():
+  """Ours / release train-step ratios in docs/release_differences.md: release_step.json (the
+  scratch-folder drivers named in benchmarks/results/release_step.md)."""
+  result = _result('release_step.json')
+  lock, paper = result['lockstep_anchor'], result['paper_shape']
+  doc = _flat(_read('docs', 'release_differences.md'))
+  assert (f"ours / release = {lock['after_fix']['ratio_of_medians']:.3f} stepped in lockstep "
+          f"({lock['before_fix']['ratio_of_medians']:.3f} before our MLP ran on rows)") in doc
+  assert (f"{paper['ratio_median']:.3f} ({paper['ours_ms'] / 1e3:.1f} vs "
+          f"{paper['release_ms'] / 1e3:.1f} s per step)") in doc
+  assert abs(paper['ratio_median'] - paper['ours_ms'] / paper['release_ms']) < 1e-12  # one rep

@@ -1,6 +1,7 @@
 """Tests of internal/models.py: a tiny mip-NeRF against a float64 numpy forward pass, masks as
 arrays (no retracing), the skip concat, colour padding, normals vs finite differences, bf16."""
 import jax
+import jax.extend
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -323,3 +324,38 @@ def test_remat_gives_the_same_outputs_and_gradients():
   grads = [jax.grad(lambda p, m=m: loss(m, p))(params) for m in (plain, remat)]
   for a, b in zip(jax.tree_util.tree_leaves(grads[0]), jax.tree_util.tree_leaves(grads[1])):
     np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-6)
+
+
+def _dot_operand_ranks(jaxpr):
+  """Ranks of the left operand of every dot_general in `jaxpr` and its sub-jaxprs."""
+  ranks = []
+  for eqn in jaxpr.eqns:
+    if eqn.primitive.name == 'dot_general':
+      ranks.append(eqn.invars[0].aval.ndim)
+    for sub in jax.extend.core.jaxprs_in_params(eqn.params):
+      ranks += _dot_operand_ranks(sub)
+  return ranks
+
+
+@pytest.mark.parametrize('matmul_dtype', ['float32', 'bfloat16'])
+def test_mlp_layers_run_on_rows_forward_and_backward(matmul_dtype):
+  """Every product of the MLP's gradient is of [N, D] rows, never of [..., S, D] blocks: XLA:CPU
+  gives the latter a transpose per layer in the backward pass (a third slower step at the
+  release's CPU-scale shape, benchmarks/results/release_step.md)."""
+  mlp = models.MLP(net_depth=3, net_width=16, skip_layer=2, net_width_condition=8,
+                   matmul_dtype=matmul_dtype)
+  x = jnp.ones((4, 5, 9), jnp.float32)
+  view = jnp.ones((4, 6), jnp.float32)
+  params = mlp.init(jax.random.key(0), x, view)
+
+  def loss(p):
+    rgb, density = mlp.apply(p, x, view)
+    return rgb.sum() + density.sum()
+  ranks = _dot_operand_ranks(jax.make_jaxpr(jax.grad(loss))(params).jaxpr)
+  assert len(ranks) >= 3 * 3  # each of >= 3 layers: forward, input and kernel gradients
+  assert set(ranks) == {2}, ranks
+  rgb, density = mlp.apply(params, x, view)
+  assert rgb.shape == (4, 5, 3) and density.shape == (4, 5)
+  features, trunk_density = mlp.apply(params, x, method=models.MLP.trunk)
+  assert features.shape[:-1] == (4, 5)
+  np.testing.assert_array_equal(trunk_density, density)

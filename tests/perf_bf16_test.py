@@ -22,9 +22,12 @@ def _random(shape, seed):
   return jnp.asarray(np.random.default_rng(seed).normal(size=shape), jnp.float32)
 
 
-def test_bf16_dot_forward_and_both_gradients_are_the_stated_products():
+@pytest.mark.parametrize('backend', ['cpu', 'gpu'])
+def test_bf16_dot_forward_and_both_gradients_are_the_stated_products(monkeypatch, backend):
   """Forward bf16(x) @ bf16(W), input gradient bf16(g) @ bf16(W)^T, kernel gradient
-  bf16(x)^T @ g (float32 g); all accumulated in float32 (checked against float64 sums)."""
+  bf16(x)^T @ g (float32 g on the CPU, bf16(g) where the backend is a GPU); all accumulated in
+  float32 (checked against float64 sums). The 'gpu' trace runs here, on the CPU."""
+  monkeypatch.setattr(jax, 'default_backend', lambda: backend)
   x, w, g = _random((5, 7, 33), 0), _random((33, 17), 1), _random((5, 7, 17), 2)
   y, vjp = jax.vjp(models.bf16_operands_dot, x, w)
   dx, dw = vjp(g)
@@ -33,7 +36,7 @@ def test_bf16_dot_forward_and_both_gradients_are_the_stated_products():
   g64 = np.asarray(g, np.float64)
   np.testing.assert_allclose(np.asarray(y), xr @ wr, rtol=1e-5, atol=1e-5)
   np.testing.assert_allclose(np.asarray(dx), gr @ wr.T, rtol=1e-5, atol=1e-5)
-  np.testing.assert_allclose(np.asarray(dw), np.einsum('abk,abn->kn', xr, g64), rtol=1e-5,
+  np.testing.assert_allclose(np.asarray(dw), np.einsum('abk,abn->kn', xr, g64 if backend == 'cpu' else gr), rtol=1e-5,
                              atol=1e-4)
   # and bf16 operands are really used: the float32 product differs
   assert not np.allclose(np.asarray(y), np.asarray(x) @ np.asarray(w), rtol=1e-6, atol=1e-6)
@@ -46,9 +49,10 @@ def test_bf16_dot_keeps_a_bf16_input_bf16_in_its_gradient():
   assert dx.dtype == BF16 and dw.dtype == jnp.float32
 
 
-def test_backward_products_get_bf16_operands_in_the_compiled_mlp():
-  """Every product of the bf16 MLP's gradient that does not contract the samples axis has bf16
-  operands (the autodiff of a bf16-operand dot_general would give them float32 operands)."""
+def _mlp_gradient_products(monkeypatch, backend):
+  """(kernel-gradient, other) StableHLO dot_general lines of the bf16 MLP's gradient, traced as
+  if `backend` were JAX's default backend (lowering only: nothing runs there)."""
+  monkeypatch.setattr(jax, 'default_backend', lambda: backend)
   mlp = models.MLP(net_depth=4, net_width=32, skip_layer=2, net_width_condition=16,
                    matmul_dtype='bfloat16')
   x, v = _random((64, 8, 15), 5), _random((64, 9), 6)
@@ -56,16 +60,30 @@ def test_backward_products_get_bf16_operands_in_the_compiled_mlp():
   loss = lambda p: sum(jnp.sum(o) for o in mlp.apply({'params': p}, x, v))
   hlo = jax.jit(jax.grad(loss)).lower(params).as_text()  # StableHLO, before XLA's rewrites
   dots = [line for line in hlo.splitlines() if 'stablehlo.dot_general' in line]
-  operands = lambda d: d.split(' : ')[-1].split('->')[0]
-  kernel_grads = [d for d in dots if 'contracting_dims = [0, 1] x [0, 1]' in d]
+  # The MLP runs on rows [N, K]: a kernel gradient contracts the rows of both operands.
+  kernel_grads = [d for d in dots if 'contracting_dims = [0] x [0]' in d]
   others = [d for d in dots if d not in kernel_grads]
-  input_grads = [d for d in others if 'contracting_dims = [2] x [1]' in d]
+  input_grads = [d for d in others if 'contracting_dims = [1] x [1]' in d]
   # 8 layers have a kernel gradient; 7 an input gradient (not the first, whose input is data).
   assert len(kernel_grads) == 8 and len(input_grads) == 7, '\n'.join(dots)
-  for d in others:  # forward and input-gradient products: bf16 operands, float32 results
-    assert operands(d).count('xbf16>') == 2 and d.endswith('xf32>'), d
-  for d in kernel_grads:  # float32 operands (bf16 is slower here on XLA:CPU), float32 results
-    assert operands(d).count('xf32>') == 2, d
+  return kernel_grads, others
+
+
+def _operands(dot_line):
+  return dot_line.split(' : ')[-1].split('->')[0]
+
+
+@pytest.mark.parametrize('backend', ['cpu', 'gpu', 'tpu'])
+def test_backward_products_get_bf16_operands_in_the_compiled_mlp(monkeypatch, backend):
+  """Every forward and input-gradient product of the bf16 MLP has bf16 operands (the autodiff of a
+  bf16-operand dot_general would give them float32 operands); the kernel gradients have bf16
+  operands on GPUs and TPUs, float32 on the CPU (bf16 is slower there on XLA:CPU)."""
+  kernel_grads, others = _mlp_gradient_products(monkeypatch, backend)
+  for d in others:
+    assert _operands(d).count('xbf16>') == 2 and d.endswith('xf32>'), d
+  kernel_operand = 'xf32>' if backend == 'cpu' else 'xbf16>'
+  for d in kernel_grads:
+    assert _operands(d).count(kernel_operand) == 2 and d.endswith('xf32>'), d
 
 
 def _mlp_pair(width=64, depth=8, kernel_init='he_uniform'):
