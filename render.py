@@ -87,8 +87,9 @@ def render_run(config, views, normals, desc='render'):
                                            train_clock.record_for(config.checkpoint_dir, step))
   render_fn = render_utils.make_render_fn(model, config, compute_normals=normals,
                                            mesh=parallel.make_mesh())
-  return step, render_utils.render_views(render_fn, state.params, mask_step, views,
-                                         config.render_chunk_size, desc)
+  chunk = render_utils.chunk_size(config, render_fn, state.params, mask_step,
+                                  views_lib.image_rays(views, 0))
+  return step, render_utils.render_views(render_fn, state.params, mask_step, views, chunk, desc)
 
 
 def make_writer(folder, config, views, rc):

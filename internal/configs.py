@@ -43,7 +43,8 @@ class Config:
   #   batch_size / grad_accum_steps rays, the same update (equal ray weights).
   precrop_steps: int = 0  # NeRF: the first n steps draw rays only from a centre crop of each image.
   precrop_fraction: float = 0.5  # Side of that crop as a fraction of the image side (NeRF: 0.5).
-  render_chunk_size: int = 4096  # Rays per forward pass when rendering full images.
+  render_chunk_size: Optional[int] = None  # Rays per forward pass when rendering full images;
+  #   None: sized by the device's memory (render_utils.chunk_size; 4096 on the CPU).
   matmul_precision: str = 'default'  # Float32 matrix products in training, evaluation and
   #   rendering: 'default' (the backend's: TF32 on NVIDIA GPUs from Ampere on, what the release
   #   ran with on its A40s), 'high' (three bfloat16 passes on GPUs, near float32) or 'highest'

@@ -230,13 +230,15 @@ class Evaluator:
                                                  near_fraction=near_fraction)
     self.progress = progress
     self.render_compile_seconds = None
+    self.chunk_size = None  # set by _warm_up (render_utils.chunk_size)
 
   def _warm_up(self, params, step):
     """Compiles the render function on one chunk, so per-image times are render times."""
     rays = views_lib.image_rays(self.views, 0)
+    self.chunk_size = render_utils.chunk_size(self.config, self.render_fn, params, step, rays)
     chunk = jax.tree_util.tree_map(lambda x: np.asarray(x)[:1], rays)
     start = time.perf_counter()
-    render_utils.render_image(self.render_fn, params, step, chunk, self.config.render_chunk_size)
+    render_utils.render_image(self.render_fn, params, step, chunk, self.chunk_size)
     self.render_compile_seconds = time.perf_counter() - start
 
   def __call__(self, params, step, clock_record=None):
@@ -254,7 +256,7 @@ class Evaluator:
       for i in range(views.num_images):
         start = time.perf_counter()
         out = render_utils.render_image(self.render_fn, params, mask_step,
-                                        views_lib.image_rays(views, i), config.render_chunk_size,
+                                        views_lib.image_rays(views, i), self.chunk_size,
                                         progress=bar.update)
         render_seconds = time.perf_counter() - start
         check_finite(out, views.names[i], step)

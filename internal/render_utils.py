@@ -1,4 +1,5 @@
-"""Deterministic rendering of whole images in fixed-size chunks (memory bounded by the chunk)."""
+"""Deterministic rendering of whole images in fixed-size chunks (memory bounded by the chunk), and
+the chunk size that fits a device's memory."""
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -11,6 +12,13 @@ from internal import views as views_lib
 
 # Per-ray outputs kept when rendering images; per-sample arrays are dropped inside the jit.
 IMAGE_KEYS = ('rgb', 'acc', 'distance', 'distance_median', 'normals')
+
+# Config.render_chunk_size = None: the chunk is sized by the device's memory.
+DEFAULT_CHUNK = 4096  # rays per chunk on devices that report no memory limit (the CPU)
+PROBE_CHUNK = 1024  # rays per device of the compile that measures a chunk's memory
+MAX_CHUNK = 65536  # rays per device at most: more buys no speed once the device is busy
+MEMORY_SHARE = 0.5  # of a device's free memory a chunk may take (the rest: XLA's own buffers,
+#   fragmentation, and a train state when rendering during training)
 
 
 def make_render_fn(model, config, compute_normals=False, mesh=None, near_fraction=None):
@@ -36,7 +44,8 @@ def make_render_fn(model, config, compute_normals=False, mesh=None, near_fractio
     return kept
   if mesh is None:
     return jax.jit(render)
-  parallel.check_divisible(config.render_chunk_size, mesh, 'Config.render_chunk_size')
+  if config.render_chunk_size is not None:
+    parallel.check_divisible(config.render_chunk_size, mesh, 'Config.render_chunk_size')
   return parallel.jit_render_fn(render, mesh)
 
 
@@ -87,3 +96,55 @@ def render_views(render_fn, params, step, views, chunk_size, desc='render'):
     for i in range(views.num_images):
       yield render_image(render_fn, params, step, views_lib.image_rays(views, i), chunk_size,
                          progress=lambda count: bar.update(count / pixels))
+
+
+def free_device_bytes(device):
+  """Bytes `device` can still allocate (its limit minus what is in use), or None where it reports
+  no limit (the CPU)."""
+  stats = device.memory_stats()
+  if not stats or 'bytes_limit' not in stats:
+    return None
+  return int(stats['bytes_limit']) - int(stats.get('bytes_in_use', 0))
+
+
+def bytes_per_ray(render_fn, params, step, rays, rays_per_device, num_devices):
+  """Device bytes per ray of one compiled chunk (XLA's temporaries and the outputs, per device),
+  measured by compiling `render_fn` for `rays_per_device * num_devices` rays of `rays` (leading
+  dims [H, W] or [N])."""
+  size = rays_per_device * num_devices
+  flat = jax.tree_util.tree_map(lambda x: np.asarray(x).reshape((-1,) + x.shape[-1:])[:size],
+                                rays)
+  compiled = render_fn.lower(params, jnp.asarray(step, jnp.int32), _pad_to(flat, size)).compile()
+  memory = compiled.memory_analysis()
+  return (memory.temp_size_in_bytes + memory.output_size_in_bytes) / rays_per_device
+
+
+def fitting_chunk(per_ray, free_bytes, num_devices):
+  """The largest power of two of rays per device, from PROBE_CHUNK to MAX_CHUNK, whose `per_ray`
+  bytes fit MEMORY_SHARE of `free_bytes` (the least free device), times `num_devices`."""
+  rays_per_device = PROBE_CHUNK
+  while rays_per_device < MAX_CHUNK and 2 * rays_per_device * per_ray <= MEMORY_SHARE * free_bytes:
+    rays_per_device *= 2
+  return rays_per_device * num_devices
+
+
+def chunk_size(config, render_fn, params, step, rays, devices=None):
+  """Rays per chunk for rendering: Config.render_chunk_size when set; else `fitting_chunk` of the
+  bytes per ray measured by one compile at PROBE_CHUNK rays per device; DEFAULT_CHUNK where a
+  device reports no memory limit (nothing is compiled then).
+
+  Args:
+    config: the Config (render_chunk_size: an int, or None for the device's memory).
+    render_fn: from `make_render_fn` (its mesh spans `devices`).
+    params, step: what the chunks will be rendered with.
+    rays: any rays of the scene, leading dims [H, W] or [N].
+    devices: the render's devices (default: all).
+  """
+  if config.render_chunk_size is not None:
+    return config.render_chunk_size
+  devices = jax.devices() if devices is None else devices
+  free = [free_device_bytes(d) for d in devices]
+  if any(f is None for f in free):
+    return DEFAULT_CHUNK
+  per_ray = bytes_per_ray(render_fn, params, step, rays, PROBE_CHUNK, len(devices))
+  return fitting_chunk(per_ray, min(free), len(devices))

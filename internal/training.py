@@ -44,7 +44,7 @@ def check_devices(config, mesh):
   the devices and hosts; run before anything is written. Returns the rays per host."""
   try:
     local_batch = parallel.local_batch_size(config.batch_size, mesh)
-    if config.visualize_every or config.eval_at_train_seconds:
+    if (config.visualize_every or config.eval_at_train_seconds) and config.render_chunk_size:
       parallel.check_divisible(config.render_chunk_size, mesh, 'Config.render_chunk_size')
   except ValueError as e:
     raise errors.ConfigError(str(e)) from None
@@ -75,8 +75,8 @@ def closing(stack, close):
 def log_test_render(logger, render_fn, state, test_views, config, step, mask_step):
   """Renders test view 0 (with the frequency mask of `mask_step`) into TensorBoard at `step`."""
   rays = views_lib.image_rays(test_views, 0)
-  out = render_utils.render_image(render_fn, state.params, mask_step, rays,
-                                  config.render_chunk_size)
+  chunk = render_utils.chunk_size(config, render_fn, state.params, mask_step, rays)
+  out = render_utils.render_image(render_fn, state.params, mask_step, rays, chunk)
   logger.image(step, 'test/rgb', out['rgb'])
   logger.image(step, 'test/rgb_target', test_views.images[0])
   depth = (out['distance'] - test_views.near) / (test_views.far - test_views.near)

@@ -169,7 +169,7 @@ def _check_data(c, config, loaders, model_names, require_data):
     c.fail('grad_accum_steps', f'use a divisor of Config.batch_size = {config.batch_size}')
   c.at_least('precrop_steps', 0)
   c.within('precrop_fraction', 0, 1, low_open=True)
-  c.at_least('render_chunk_size', 1)
+  c.at_least('render_chunk_size', 1, optional=True)
   c.one_of('matmul_precision', configs.MATMUL_PRECISIONS)
 
 
