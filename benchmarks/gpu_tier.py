@@ -8,7 +8,8 @@ schedules on the clock) and writes the long tier's report of them.
 OUT gets step_times.md / step_times.json (seconds per step of each paper config on this machine,
 one real jitted step per group of configs that do the same work: benchmarks/paper_costs.py),
 machine.txt (the card and JAX), and the study's data/, runs/, points.csv and report/ (test
-PSNR, object PSNR and object depth error against training time: internal/study/report_long.py).
+PSNR, depth error, floater share and the object metrics against training time:
+internal/study/report_long.py).
 Resumable like the study: a finished run is not trained again. Nothing else depends on it; it
 refuses to run without a GPU unless --allow_cpu.
 """

@@ -4,9 +4,10 @@ paper's tables can run on it.
 `check(dataset, root, ...)` returns a `Report`: lines on what is present, lines on what is
 missing or broken, and per table (dataset x views, plus DTU's object metrics) the scenes it can
 run on. It looks at exactly what the loaders and the paper configs use:
-  DTU      root/Rectified/scan{N}/ light-3 images of the split's train and test ids, the 49
-           root/Calibration/cal18/pos_{i:03d}.txt (all of them set the re-centring), the object
-           masks of the test ids in root/idrmasks (eval only), image sides divisible by 4;
+  DTU      the tree `dtu.find_layout` finds (RegNeRF's or the release's; its root, Rectified/ or
+           Rectified/images/ may be passed): scanN/ light-3 images of the split's train and test
+           ids, the 49 Calibration/cal18/pos_{i:03d}.txt (all of them set the re-centring), the
+           object masks of the test ids (eval only), image sides divisible by 4;
   LLFF     root/{scene}/poses_bounds.npy ([N, 17]) and images_8/ with N images of about
            hwf / 8 pixels (the loader allows 1 pixel), enough non-test images for 9 views;
   Blender  root/{scene}/transforms_{train,test}.json, the images of the 8 few-shot train ids and
@@ -55,11 +56,13 @@ class SceneResult:
 
 @dataclasses.dataclass
 class Report:
-  """What `check` found: a title, present / missing lines, and table lines (text, complete?)."""
+  """What `check` found: a title, present / missing lines, table lines (text, complete?) and
+  the layout found (DTU; '' elsewhere)."""
   title: str
   present: List[str]
   missing: List[str]
   tables: List[Tuple[str, bool]]
+  layout: str = ''
 
   @property
   def complete(self):
@@ -161,46 +164,47 @@ def _dtu_scan(root, rect, scan, mask_dir, factor, calibration_ok):
 
 
 def check_dtu(root, scenes=None, mask_dir=None, factor=PAPER_FACTORS['dtu']):
-  """Report of a DTU root (Rectified/, Calibration/cal18/, idrmasks/ or `mask_dir`)."""
-  rect = os.path.join(root, 'Rectified')
-  mask_dir = mask_dir or os.path.join(root, 'idrmasks')
+  """Report of the DTU tree at `root` (`dtu.find_layout`; masks from `mask_dir` or the layout's).
+
+  Raises DatasetError when `root` holds neither layout's scans folder."""
+  layout = dtu.find_layout(root)
+  base, rect = layout.root, layout.data_dir
+  mask_dir = os.path.abspath(mask_dir) if mask_dir else layout.mask_dir
   present, missing = [], []
   scans = [f'scan{dtu.scan_number(s)}' for s in (scenes or PAPER_SCENES['dtu'])]
   calibrated, problems = _dtu_calibration(rect)
+  cameras = _rel(layout.calibration_dir, base)
   if calibrated:
-    present.append(f'Calibration/cal18/: {calibrated} of {dtu.NUM_VIEWS} projection matrices')
+    present.append(f'{cameras}/: {calibrated} of {dtu.NUM_VIEWS} projection matrices')
   if problems:
-    where = os.path.dirname(dtu.calibration_path(rect, 0))
-    if not os.path.isdir(where):
-      missing.append(f'{_rel(where, root)}/: folder missing (the 49 camera matrices)')
+    if not os.path.isdir(layout.calibration_dir):
+      missing.append(f'{cameras}/: folder missing (the 49 camera matrices)')
     else:
-      missing += [_rel_message(p, root) for p in problems[:MAX_LISTED]]
+      missing += [_rel_message(p, base) for p in problems[:MAX_LISTED]]
       if len(problems) > MAX_LISTED:
         missing.append(f'... and {len(problems) - MAX_LISTED} more calibration files')
-  if not os.path.isdir(rect):
-    missing.append('Rectified/: folder missing (the scans\' images)')
   if not os.path.isdir(mask_dir):
-    missing.append(f'{_rel(mask_dir, root)}/: mask folder missing (the object metrics need '
+    missing.append(f'{_rel(mask_dir, base)}/: mask folder missing (the object metrics need '
                    'it; pass --mask_dir if it is elsewhere)')
-  results = [_dtu_scan(root, rect, s, mask_dir, factor, not problems) for s in scans]
+  results = [_dtu_scan(base, rect, s, mask_dir, factor, not problems) for s in scans]
   found = [r.name for r in results if r.present]
   if found:
-    present.append(f'Rectified/: {len(found)} of {len(scans)} scans ({listed(found)})')
+    present.append(f'{_rel(rect, base)}/: {len(found)} of {len(scans)} scans ({listed(found)})')
   present += [line for r in results for line in r.present[:1]][:MAX_LISTED]
   if len(found) > MAX_LISTED:
     present.append(f'... and {len(found) - MAX_LISTED} more scans')
   with_masks = [r.name for r in results if r.masks]
   if with_masks:
-    present.append(f'{_rel(mask_dir, root)}/: test-view masks of {len(with_masks)} scans '
+    present.append(f'{_rel(mask_dir, base)}/: test-view masks of {len(with_masks)} scans '
                    f'({listed(with_masks)})')
-  missing += _absent_line(results, 'Rectified/: scan folders') + [
+  missing += _absent_line(results, f'{_rel(rect, base)}/: scan folders') + [
       line for r in results for line in r.missing]
   tables = _tables('dtu', results)
   masked = [r.name for r in results if r.masks and r.views]
   tables.append((f'DTU object metrics (masked): {len(masked)} of {len(results)} scans'
                  + _missing_text(results, masked), len(masked) == len(results)))
   title = f'DTU in {root} (paper configs: light 3, factor {factor})'
-  return Report(title, present, missing, tables)
+  return Report(title, present, missing, tables, layout.describe())
 
 
 def _rel_message(message, root):
@@ -382,7 +386,8 @@ def check(dataset, root, scenes=None, mask_dir=None, factor=None):
 
 def format_report(report, max_missing=12):
   """The report as text: title, present, missing (at most `max_missing` lines), tables."""
-  lines = [report.title, 'present:'] + [f'  {line}' for line in report.present or ['nothing']]
+  lines = [report.title] + ([f'layout: {report.layout}'] if report.layout else [])
+  lines += ['present:'] + [f'  {line}' for line in report.present or ['nothing']]
   missing = report.missing
   if missing:
     lines.append('missing or broken:')

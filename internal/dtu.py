@@ -1,6 +1,9 @@
 """DTU loader at the RegNeRF / pixelNeRF protocol of FreeNeRF's DTU numbers.
 
-Layout (RegNeRF's data preparation; `data_dir` is the folder of the scans, DTU's `Rectified`):
+Layout (`data_dir` is the folder of the scans; `find_layout` finds it in either tree of
+`LAYOUTS`: RegNeRF's data preparation, ROOT/Rectified/ with ROOT/Calibration/cal18/ and
+ROOT/idrmasks/, or the released FreeNeRF configs', ROOT/Rectified/images/ with
+ROOT/Rectified/Calibration/cal18/ and ROOT/Rectified/mask/; the files are the same in both):
   <data_dir>/scan{N}/rect_{i:03d}_{light}_r5000.png  view id + 1 = i (`_r7000` for i >= 50,
                                                      `rect_{i:03d}_max.png` for light 'max')
   <data_dir>/scan{N}/rect_{i:03d}_depth.npy          optional z-depth (0 = none), as written by
@@ -41,6 +44,7 @@ Depths (`Views.depths`): the valid-pixel mean (see `resize_depth`), converted to
 t along `image_rays`: t = s * z - t0 with the scale s and t0 the parameter of the ray's start on
 z = 0.
 """
+import dataclasses
 import os
 
 import imageio.v3 as iio
@@ -94,6 +98,96 @@ def mask_path(mask_dir, scan, view_id):
   if scan in MASK_SUBFOLDER_SCANS:
     folder = os.path.join(folder, 'mask')
   return os.path.join(folder, f'{view_id:03d}.png')
+
+
+@dataclasses.dataclass(frozen=True)
+class Tree:
+  """One way DTU is laid out: the scans folder and the default mask folder under its root (the
+  cameras are always the scans folder's ../Calibration/cal18, where the loader reads them)."""
+  title: str
+  scans: str
+  masks: str
+
+
+# The release's first: its scans folder lies inside RegNeRF's.
+LAYOUTS = {
+    'release': Tree('the FreeNeRF release\'s', os.path.join('Rectified', 'images'),
+                    os.path.join('Rectified', 'mask')),
+    'regnerf': Tree('RegNeRF\'s', 'Rectified', 'idrmasks'),
+}
+
+
+@dataclasses.dataclass(frozen=True)
+class Layout:
+  """The folders of a DTU tree: `name` (a key of LAYOUTS), its `root`, the scans folder
+  `data_dir` (Config.data_dir), `calibration_dir` and the default `mask_dir`."""
+  name: str
+  root: str
+  data_dir: str
+  calibration_dir: str
+  mask_dir: str
+
+  def describe(self):
+    """One line: which layout, where, and its three folders relative to the root."""
+    rel = lambda path: os.path.relpath(path, self.root) + '/'
+    return (f'{LAYOUTS[self.name].title}, in {self.root} (scans {rel(self.data_dir)}, '
+            f'cameras {rel(self.calibration_dir)}, masks {rel(self.mask_dir)})')
+
+
+def layout_at(root, name):
+  """The `Layout` of tree `name` (a key of LAYOUTS) under `root`, whether or not it exists."""
+  tree = LAYOUTS[name]
+  data_dir = os.path.normpath(os.path.join(root, tree.scans))
+  return Layout(name, os.path.normpath(root), data_dir,
+                os.path.dirname(calibration_path(data_dir, 0)),
+                os.path.normpath(os.path.join(root, tree.masks)))
+
+
+def _holds_scans(folder):
+  """True when `folder` has a scanN/ subfolder."""
+  if not os.path.isdir(folder):
+    return False
+  return any(n.startswith('scan') and n[4:].isdigit() and os.path.isdir(os.path.join(folder, n))
+             for n in os.listdir(folder))
+
+
+def _candidate_roots(path, scans):
+  """The roots under which `path` is the root itself or a leading part of `scans`
+  (ROOT, ROOT/Rectified, ROOT/Rectified/images for the release's)."""
+  parts = scans.split(os.sep)
+  roots = [path]
+  for k in range(1, len(parts) + 1):
+    root = path
+    for _ in range(k):
+      root = os.path.dirname(root)
+    if os.path.join(root, *parts[:k]) == path:
+      roots.append(root)
+  return roots
+
+
+def find_layout(path, default=None):
+  """The `Layout` (absolute paths) of the DTU tree that `path` is the root of, or its Rectified/
+  or (the release's) Rectified/images/ folder: the first of LAYOUTS whose scans folder holds
+  scanN/ folders.
+
+  When none does: the Layout of tree `default` (a key of LAYOUTS) with `path` as its root, for a
+  plan made where the data is not, or, with `default` None, DatasetError naming the folders
+  looked in.
+  """
+  path = os.path.abspath(path)
+  looked = []
+  for name, tree in LAYOUTS.items():
+    for root in _candidate_roots(path, tree.scans):
+      layout = layout_at(root, name)
+      if _holds_scans(layout.data_dir):
+        return layout
+      looked.append(layout.data_dir)
+  if default is not None:
+    return layout_at(path, default)
+  raise DatasetError(
+      f'{path}: no DTU scan folders (scanN/) in {", ".join(dict.fromkeys(looked))}; pass the '
+      'folder that holds Rectified/ (RegNeRF\'s Rectified/scanN/ beside Calibration/ and '
+      'idrmasks/, or the release\'s Rectified/images/scanN/; docs/data.md)')
 
 
 def _read_numbers(path):
@@ -178,9 +272,10 @@ def resize_depth(depths, factor, mode='area'):
 def read_mask(path, threshold=255):
   """The binarized object mask [H, W] bool of a mask image (see the module doc)."""
   if not os.path.isfile(path):
-    raise DatasetError(f'{path}: mask missing; pass the idrmasks folder as mask_dir '
-                       f'(scans {", ".join(map(str, MASK_SUBFOLDER_SCANS))} keep theirs '
-                       'in scanN/mask/) or leave mask_dir unset')
+    scans = ', '.join(map(str, MASK_SUBFOLDER_SCANS))
+    raise DatasetError(f'{path}: mask missing; pass the mask folder (idrmasks/, or the '
+                       f'release\'s Rectified/mask/) as mask_dir (scans {scans} keep theirs in '
+                       'scanN/mask/) or leave mask_dir unset')
   try:
     raw = iio.imread(path, plugin='pillow')
   except Exception as e:  # imageio raises many types for corrupt files.
@@ -278,8 +373,9 @@ def _check_args(split, light, resize_mode, factor, data_dir, scan_dir):
                        f'{RESIZE_MODES}')
   if not os.path.isdir(scan_dir):
     raise DatasetError(f'{scan_dir}: scan folder missing; pass as data_dir the folder '
-                       'that holds the scanN/ folders (DTU\'s Rectified; python -m '
-                       'internal.synthetic --format dtu --out DIR writes DIR/Rectified)')
+                       'that holds the scanN/ folders (DTU\'s Rectified/, or the release\'s '
+                       'Rectified/images/; python -m internal.synthetic --format dtu --out DIR '
+                       'writes DIR/Rectified)')
 
 
 def load_dtu(data_dir, split, scan, factor=4, num_train_views=None, train_ids=None,
@@ -288,7 +384,8 @@ def load_dtu(data_dir, split, scan, factor=4, num_train_views=None, train_ids=No
   """Loads one split of a DTU scan (see the module doc for the layout and conventions).
 
   Args:
-    data_dir: the folder with scanN/ (DTU's Rectified); cameras come from ../Calibration/cal18.
+    data_dir: the folder with scanN/ (Rectified/, or the release's Rectified/images/; see
+      `find_layout`); cameras come from ../Calibration/cal18.
     split: 'train' or 'test'.
     scan: scan number (8 or 'scan8').
     factor: integer downsampling factor (4 -> 300x400 from 1200x1600).
@@ -296,7 +393,8 @@ def load_dtu(data_dir, split, scan, factor=4, num_train_views=None, train_ids=No
     train_ids, test_ids: view ids (from 0) overriding configs/splits.json ("dtu").
     light: '0'..'6' or 'max' (the brightest).
     resize_mode: 'area' or 'released' (see the module doc).
-    mask_dir: the idrmasks folder: fills `Views.masks` of the loaded views; None for no masks.
+    mask_dir: the mask folder (idrmasks/ or Rectified/mask/): fills `Views.masks` of the loaded
+      views; None for no masks.
     mask_threshold: 8-bit level at and above which a mask pixel is object.
     near, far: ray bounds from the plane z = 0 (near_origin).
     num_scan_views: camera files pos_001.. that set the re-centring (DTU: 49).

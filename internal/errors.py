@@ -40,6 +40,11 @@ class RunInUseError(FreenerfError):
   """Another train.py holds the run folder's lock."""
 
 
+class SlurmError(FreenerfError):
+  """Slurm cannot be used as asked: a missing command (sbatch, squeue), a refused submission or
+  a bad Slurm setting."""
+
+
 class TrainingError(FreenerfError):
   """Training cannot go on usefully (e.g. every recent update was skipped)."""
 

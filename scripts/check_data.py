@@ -2,8 +2,14 @@
 present, what is missing and which of the paper's tables can run, in one screen.
 
     python -m scripts.check_data --dataset dtu data/dtu            # Rectified/ Calibration/ idrmasks/
+    python -m scripts.check_data --dataset dtu data/Rectified/images  # the FreeNeRF release's tree
     python -m scripts.check_data --dataset llff data/nerf_llff_data
     python -m scripts.check_data --dataset blender data/nerf_synthetic
+
+DTU comes in two trees (docs/data.md): RegNeRF's (Rectified/scanN/, Calibration/cal18/,
+idrmasks/) and the released FreeNeRF configs' (Rectified/images/scanN/,
+Rectified/Calibration/cal18/, Rectified/mask/). Pass its root, Rectified/ or Rectified/images/;
+the report's second line says which tree it found.
 
 Exit status 0 when every table can run on every scene checked, 1 otherwise.
 """
@@ -24,7 +30,8 @@ def make_parser():
   parser.add_argument('--scenes', nargs='+', default=None,
                       help='scenes to check (default: the paper\'s; DTU: 8 or scan8)')
   parser.add_argument('--mask_dir', default=None,
-                      help='DTU: the object mask folder (default DATA_DIR/idrmasks)')
+                      help='DTU: the object mask folder (default: the tree\'s, idrmasks/ or '
+                      'Rectified/mask/)')
   parser.add_argument('--factor', type=int, default=None,
                       help='image downsampling factor (default: the paper configs\': DTU 4, '
                       'LLFF 8, Blender 2)')

@@ -5,6 +5,8 @@ tables.
         --data_dir data/dtu --out runs/dtu [--gpus 4]
     python -m scripts.reproduce --out runs/dtu --status      # done / running / waiting / failed
     python -m scripts.reproduce ... --dry_run                 # print the commands only
+    python -m scripts.reproduce ... --slurm [--partition P] [--time HH:MM:SS] [--account A] \
+        [--gpus_per_task 1] [--max_parallel N]          # one sbatch array job (internal/slurm.py)
 
 Every (scene, views, method) is one run: `train.py` then `eval.py` with
 configs/{dataset}_{views}_{method}.gin, the data bindings of the scene, Config.checkpoint_dir =
@@ -15,16 +17,22 @@ second start skips finished runs (eval.py's metrics.json of the last step, or th
 reproduce.done) and resumes interrupted ones (train.py restarts from its last
 checkpoint); failed runs are retried. A failed run is reported and the others go on. At the end
 the tables of scripts/make_tables.py go to OUT/tables/tables.{md,csv}; the exit status is 1 if a
-run failed.
+run failed. With --slurm each run not done yet is one task of a Slurm array job (the same runner,
+`--run_name NAME`); --status adds Slurm's queue; the task that finishes the last run writes the
+tables, and so does a re-run of the command once every run is done (it then submits nothing).
 Each run's output goes to OUT/{run}/reproduce.log. Data layout per dataset (docs/data.md; check a
 folder with python -m scripts.check_data):
-  dtu      Config.data_dir = DATA/Rectified, Config.dtu_scan = N; eval.py also gets
-           Config.dtu_mask_dir = DATA/idrmasks (or --mask_dir): training does not read masks
+  dtu      DATA is the ROOT of RegNeRF's tree or of the released FreeNeRF configs' (or its
+           Rectified/ or Rectified/images/ folder; the run says which tree it found):
+           Config.data_dir = ROOT/Rectified or ROOT/Rectified/images, Config.dtu_scan = N;
+           eval.py also gets Config.dtu_mask_dir = ROOT/idrmasks or ROOT/Rectified/mask (or
+           --mask_dir): training does not read masks
   llff     Config.data_dir = DATA/{scene}          (nerf_llff_data)
   blender  Config.data_dir = DATA/{scene}          (nerf_synthetic; 8 views only)
 """
 import argparse
 import dataclasses
+import functools
 import glob
 import json
 import os
@@ -39,8 +47,10 @@ import time
 from typing import Optional, Tuple
 
 from internal import data_check
+from internal import dtu
 from internal import errors
 from internal import run_status
+from internal import slurm
 from internal import tables
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -102,6 +112,7 @@ def make_parser():
                       help='print the table of runs (status, step, PSNR, ETA) and exit')
   parser.add_argument('--dry_run', action='store_true',
                       help='print the command lines of the runs still to do and exit')
+  slurm.add_flags(parser)
   return parser
 
 
@@ -142,8 +153,8 @@ def _quote(text):
 
 def data_bindings(dataset, data_dir, scene):
   """The bindings that point a run at its scene (see the module doc)."""
-  if dataset == 'dtu':
-    return [f"Config.data_dir = {_quote(os.path.join(data_dir, 'Rectified'))}",
+  if dataset == 'dtu':  # RegNeRF's tree where none is there yet: check_inputs stops a real run.
+    return [f"Config.data_dir = {_quote(dtu.find_layout(data_dir, 'regnerf').data_dir)}",
             f'Config.dtu_scan = {int(scene[4:])}']
   return [f'Config.data_dir = {_quote(os.path.join(data_dir, scene))}']
 
@@ -175,10 +186,11 @@ def defaults(args):
 
 
 def mask_dir_of(args):
-  """DTU: the mask folder eval.py gets (None with --no_masks or for other datasets)."""
+  """DTU: the mask folder eval.py gets, --mask_dir or the tree's (None with --no_masks or for
+  other datasets)."""
   if args.dataset != 'dtu' or args.no_masks:
     return None
-  return os.path.abspath(args.mask_dir or os.path.join(args.data_dir, 'idrmasks'))
+  return os.path.abspath(args.mask_dir or dtu.find_layout(args.data_dir, 'regnerf').mask_dir)
 
 
 def plan(args):
@@ -232,9 +244,11 @@ def max_steps_of(runs, bindings):
   return steps
 
 
-def status_text(runs, bindings, workers):
+def status_text(runs, bindings, workers, queue=None):
+  """The status table; `queue` ({name: slurm.Task}) says which runs Slurm runs or holds."""
   steps = max_steps_of(runs, bindings)
-  rows = [(run.name, run_status.read_state(run.run_dir, steps[run.config]), run.config)
+  rows = [(run.name, slurm.queued_state(run_status.read_state(run.run_dir, steps[run.config]),
+                                        (queue or {}).get(run.name), run.run_dir), run.config)
           for run in runs]
   return run_status.status_table(rows, workers)
 
@@ -418,43 +432,50 @@ def write_tables(out, tables_dir, say):
     say(line)
 
 
+def submit_to_slurm(args, runs, steps, opts):
+  """--slurm: one array job of the runs neither done nor in Slurm's queue; once every run is
+  done, the tables instead."""
+  out = os.path.abspath(args.out)
+  states = [(run.name, run_status.read_state(run.run_dir, steps[run.config])) for run in runs]
+  command = slurm.task_command(sys.executable, out, args.compile_cache, args.tables_dir)
+  try:
+    lines, names = slurm.submit_runs(out, states, opts, command, ROOT, args.dry_run)
+  except errors.SlurmError as e:
+    sys.exit(f'error: {e}')
+  print('\n'.join(lines))
+  if not names and all(state.status == 'done' for _, state in states):
+    write_tables(out, args.tables_dir or os.path.join(out, 'tables'), print)
+  if not args.dry_run:
+    print(status_text(runs, args.gin_bindings, 1, slurm.queue(out, print)))
+  return 0
+
+
 def _raise_interrupt(signum, frame):
   raise KeyboardInterrupt
 
 
 def check_inputs(args):
-  """Exits with one line when the data folder (or DTU's mask folder) is missing."""
+  """Exits with one line when the data folder (or DTU's tree or mask folder) is missing; says
+  which DTU tree it found."""
   if args.data_dir is None:
     sys.exit('error: pass --data_dir, the dataset root (docs/data.md)')
   if not os.path.isdir(args.data_dir):
     sys.exit(f'error: {args.data_dir} is not a folder; pass the dataset root (check it with '
              f'python -m scripts.check_data --dataset {args.dataset} DIR)')
+  if args.dataset == 'dtu':
+    try:
+      print(f'DTU layout: {dtu.find_layout(args.data_dir).describe()}')
+    except errors.DatasetError as e:
+      sys.exit(f'error: {e}')
   mask_dir = mask_dir_of(args)
   if mask_dir and not os.path.isdir(mask_dir):
     sys.exit(f'error: {mask_dir}: mask folder missing; pass --mask_dir DIR, or --no_masks to '
              'evaluate without the object metrics')
 
 
-def main(argv=None):
-  args = load_plan(make_parser().parse_args(sys.argv[1:] if argv is None else argv))
-  if args.gpus < 0:
-    sys.exit('error: --gpus must be 0 (one run at a time) or a GPU count')
-  if args.data_dir is None:
-    sys.exit('error: pass --data_dir, the dataset root (docs/data.md)')
-  try:
-    runs = plan(args)
-  except ValueError as e:
-    sys.exit(f'error: {e}')
-  if args.status:
-    print(status_text(runs, args.gin_bindings, args.gpus or 1))
-    return 0
-  steps = max_steps_of(runs, args.gin_bindings)
-  runs = [dataclasses.replace(run, max_steps=steps[run.config]) for run in runs]
-  if args.dry_run:
-    print(dry_run(runs, args.gpus, steps, child_env(args)))
-    return 0
-  check_inputs(args)
-  save_plan(args)
+def run_here(args, runs, steps):
+  """Runs the runs not done on this machine (with --run_name: that one, as a Slurm task), then
+  the tables; the exit status."""
   lock = threading.Lock()
 
   def say(text):
@@ -463,6 +484,8 @@ def main(argv=None):
 
   todo = []
   for run in runs:
+    if args.run_name and run.name != args.run_name:
+      continue
     if is_done(run, steps[run.config]):
       say(f'{run.name}: done, skipped')
     else:
@@ -476,8 +499,12 @@ def main(argv=None):
     return 130
   finally:
     signal.signal(signal.SIGTERM, previous)
-  write_tables(os.path.abspath(args.out), args.tables_dir or os.path.join(args.out, 'tables'),
-               say)
+  out = os.path.abspath(args.out)
+  write = functools.partial(write_tables, out, args.tables_dir or os.path.join(out, 'tables'), say)
+  if not args.run_name:
+    write()
+  elif all(is_done(run, steps[run.config]) for run in runs):  # The last task of a Slurm table.
+    slurm.exclusively(out, write)
   print(status_text(runs, args.gin_bindings, args.gpus or 1))
   failed = [name for name, ok in results.items() if ok is False]
   if failed:
@@ -485,6 +512,36 @@ def main(argv=None):
           'new start retries them)', file=sys.stderr)
     return 1
   return 0
+
+
+def main(argv=None):
+  args = load_plan(make_parser().parse_args(sys.argv[1:] if argv is None else argv))
+  if args.gpus < 0:
+    sys.exit('error: --gpus must be 0 (one run at a time) or a GPU count')
+  if args.data_dir is None:
+    sys.exit('error: pass --data_dir, the dataset root (docs/data.md)')
+  try:
+    runs = plan(args)
+    opts = slurm.options(args, f'reproduce_{args.dataset}')
+  except (ValueError, errors.SlurmError) as e:
+    sys.exit(f'error: {e}')
+  if args.status:
+    queue = slurm.queue(os.path.abspath(args.out), print)
+    print(status_text(runs, args.gin_bindings, slurm.running(queue) or args.gpus or 1, queue))
+    return 0
+  if args.run_name and args.run_name not in [run.name for run in runs]:
+    sys.exit(f'error: {args.run_name} is not a run of the plan in {args.out}/{PLAN_FILE}')
+  steps = max_steps_of(runs, args.gin_bindings)
+  runs = [dataclasses.replace(run, max_steps=steps[run.config]) for run in runs]
+  if args.dry_run and not opts:
+    print(dry_run(runs, args.gpus, steps, child_env(args)))
+    return 0
+  check_inputs(args)
+  if not args.run_name:  # A Slurm task runs the plan its submission saved.
+    save_plan(args)
+  if opts:
+    return submit_to_slurm(args, runs, steps, opts)
+  return run_here(args, runs, steps)
 
 
 if __name__ == '__main__':

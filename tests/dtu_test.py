@@ -101,6 +101,50 @@ def test_file_names():
   assert dtu.scan_number('scan21') == dtu.scan_number(21) == 21
 
 
+def _tree(root, *scan_folders):
+  """Empty scanN/ folders at `scan_folders` (paths under root); returns root."""
+  for folder in scan_folders:
+    os.makedirs(os.path.join(root, folder))
+  return root
+
+
+@pytest.mark.parametrize('name, scans, given', [
+    ('regnerf', 'Rectified', ''), ('regnerf', 'Rectified', 'Rectified'),
+    ('release', 'Rectified/images', ''), ('release', 'Rectified/images', 'Rectified'),
+    ('release', 'Rectified/images', 'Rectified/images')])
+def test_find_layout_from_each_folder_a_user_may_pass(tmp_path, name, scans, given):
+  root = _tree(str(tmp_path), f'{scans}/scan8', f'{scans}/scan21')
+  layout = dtu.find_layout(os.path.join(root, given))
+  masks = {'regnerf': 'idrmasks', 'release': 'Rectified/mask'}[name]
+  assert layout == dtu.Layout(name, root, os.path.join(root, scans),
+                              os.path.join(os.path.dirname(os.path.join(root, scans)),
+                                           'Calibration', 'cal18'),
+                              os.path.join(root, masks))
+  # The cameras are where the loader reads them: the scans folder's ../Calibration/cal18.
+  assert layout.calibration_dir == os.path.dirname(dtu.calibration_path(layout.data_dir, 0))
+  assert layout.describe().startswith({'regnerf': "RegNeRF's, in ",
+                                       'release': "the FreeNeRF release's, in "}[name])
+
+
+def test_find_layout_takes_a_relative_path(tmp_path, monkeypatch):
+  _tree(str(tmp_path), 'data/Rectified/images/scan8')
+  monkeypatch.chdir(tmp_path)
+  layout = dtu.find_layout('data/Rectified')
+  assert (layout.name, layout.root) == ('release', str(tmp_path / 'data'))
+
+
+def test_a_tree_without_scan_folders_names_the_folders_looked_in(tmp_path):
+  root = _tree(str(tmp_path), 'Rectified/scans_here_not', 'Calibration/cal18')
+  open(os.path.join(root, 'Rectified', 'scan8'), 'w').close()  # A file, not a scan folder.
+  with pytest.raises(errors.DatasetError) as raised:
+    dtu.find_layout(root)
+  message = str(raised.value)
+  assert '\n' not in message and 'no DTU scan folders (scanN/)' in message
+  assert f"{root}/Rectified/images, {root}/Rectified;" in message
+  # A plan made where the data is not (scripts.reproduce --status) gets the default tree.
+  assert dtu.find_layout(root, 'regnerf') == dtu.layout_at(root, 'regnerf')
+
+
 @pytest.mark.parametrize('num_views', [3, 9])
 def test_train_split_reads_the_listed_views(root, num_views):
   data_dir, _ = _dirs(root)

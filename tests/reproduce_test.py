@@ -57,6 +57,7 @@ def test_missing_config_and_bad_scan_are_errors(tmp_path):
   with pytest.raises(SystemExit, match='error: DTU scene .x8.: pass a scan number'):
     reproduce.main(['--dataset', 'dtu', '--scenes', 'x8', '--data_dir', str(tmp_path),
                     '--out', str(tmp_path), '--dry_run'])
+  os.makedirs(tmp_path / 'Rectified' / 'scan8')  # a DTU tree, without its masks
   with pytest.raises(SystemExit, match='mask folder missing; pass --mask_dir'):
     reproduce.main(['--dataset', 'dtu', '--scenes', '8', '--data_dir', str(tmp_path),
                     '--out', str(tmp_path / 'out')])

@@ -11,7 +11,8 @@ from internal.study import run as study_run
 
 
 def _rows(name, method, seed, psnrs, parts='long', occ_reg_range='', **settings):
-  """One long-tier run's rows: evaluations at 130, 260 ... s with the given test PSNRs."""
+  """One long-tier run's rows: evaluations at 130, 260 ... s with the given test PSNRs (the other
+  metrics follow from them)."""
   rows = []
   settings = dict(dict(num_samples=48, net_width=128, matmul_dtype='float32'), **settings)
   for i, psnr in enumerate(psnrs):
@@ -20,7 +21,7 @@ def _rows(name, method, seed, psnrs, parts='long', occ_reg_range='', **settings)
                      final=int(i == len(psnrs) - 1), train_seconds=130.0 * (i + 1) + seed,
                      step=100 * (i + 1), ms_per_step=650.0 + seed, psnr=psnr,
                      object_psnr=psnr - 4, object_depth_median_rel=0.5 - psnr / 100,
-                     **settings))
+                     depth_mae=1 / psnr, floater_fraction=0.3 - psnr / 100, **settings))
   return rows
 
 
@@ -141,6 +142,8 @@ def test_the_report_is_written(tmp_path):
   assert all(os.path.getsize(p) > 10_000 for p in paths[:3])
   text = open(paths[-1]).read()
   assert '| dtu | FreeNeRF | 2 |' in text and 'other' not in text
+  assert ('| Scene | Method | Seeds | Depth MAE | Depth MAE (half) | Floater frac. '
+          '| Floater frac. (half) |') in text
   assert ('| bfloat16 matmuls | 2 | 400 (400 / 400) | 650 (650 / 651) | 15.50 (14.25 / 16.75) '
           '| +0.50 (+0.25 / +0.75) |') in text
   assert '| 100 % (mip-NeRF) | 2 |' in text
@@ -173,24 +176,70 @@ def test_a_missing_metric_leaves_a_dash():
   assert report_long.table_rows(groups)[0][7] == '–'
 
 
-def test_figure_rows_dtu_first_with_every_rows_curves_in_the_legend(tmp_path, monkeypatch):
+def _figure(monkeypatch, tmp_path, rows):
+  """The main figure of `rows` (not saved)."""
   figures = []
   monkeypatch.setattr(report_long.plots, 'save',
                       lambda fig, out_dir, name, rect=None: figures.append(fig) or name)
-  no_objects = dict(object_psnr='', object_depth_median_rel='')
-  llff = [dict(r, scene_kind='llff', **no_objects) for r in _rows('llff0', 'freenerf', 0, [15, 16])]
-  blender = [dict(r, scene_kind='blender', **no_objects)
-             for r in _rows('blender0', 'regnerf', 0, [17, 18])]
-  runs = report_data.group_runs([report_data.parse_row(r) for r in ROWS + llff + blender])
+  runs = report_data.group_runs([report_data.parse_row(r) for r in rows])
   report_long.figure(report_long.seed_groups(runs), str(tmp_path))
   (fig,) = figures
-  axes = fig.axes[:9]
-  assert [ax.get_title() for ax in axes] == (
-      ['DTU-like (dtu), 3 views'] * 3 + ['forward-facing (llff), 3 views'] * 3
-      + ['object on white (blender), 3 views'] * 3)
-  texts = [[t.get_text() for t in ax.texts] for ax in axes]
-  unmeasured = ['not measured on this scene']
-  assert texts == [[], [], [], [], unmeasured, unmeasured, [], unmeasured, unmeasured]
+  return fig
+
+
+def _place(ax):
+  spec = ax.get_subplotspec()
+  return spec.rowspan.start, spec.colspan.start
+
+
+NO_OBJECTS = dict(object_psnr='', object_depth_median_rel='')
+LLFF = [dict(r, scene_kind='llff', **NO_OBJECTS) for r in _rows('llff0', 'freenerf', 0, [15, 16])]
+BLENDER = [dict(r, scene_kind='blender', **NO_OBJECTS)
+           for r in _rows('blender0', 'regnerf', 0, [17, 18])]
+
+
+@pytest.mark.slow
+def test_figure_shows_depth_and_floaters_on_every_scene_and_objects_where_masked(
+    tmp_path, monkeypatch):
+  fig = _figure(monkeypatch, tmp_path, ROWS + LLFF + BLENDER)
+  labels = [label for _, label in report_long.FIGURE_PANELS]
+  assert labels == ['test PSNR (dB)', 'depth error (MAE along the ray)',
+                    'floater share of the pixels', 'object PSNR (dB)',
+                    'object depth error (median rel.)']
+  # DTU-like first with all five; the other scenes have no object masks, and no panel for them.
+  assert [(_place(ax), ax.get_title(), ax.get_ylabel()) for ax in fig.axes] == (
+      [((0, j), 'DTU-like (dtu), 3 views', labels[j]) for j in range(5)]
+      + [((1, j), 'forward-facing (llff), 3 views', labels[j]) for j in range(3)]
+      + [((2, j), 'object on white (blender), 3 views', labels[j]) for j in range(3)])
+  assert all(ax.lines and not ax.texts for ax in fig.axes)
+  # Each panel draws its own column: the forward-facing scene's depth MAE and floater share.
+  depth, floaters = fig.axes[6].lines[0], fig.axes[7].lines[0]
+  np.testing.assert_allclose(depth.get_xdata(), [130 / 60, 260 / 60])
+  np.testing.assert_allclose(depth.get_ydata(), [1 / 15, 1 / 16])
+  np.testing.assert_allclose(floaters.get_ydata(), [0.15, 0.14])
   (legend,) = fig.legends
   assert [t.get_text() for t in legend.get_texts()] == [
       'mip-NeRF, 2 seeds', 'FreeNeRF, 1 - 2 seeds', 'FreeNeRF (M=4), 1 seed', 'RegNeRF, 1 seed']
+
+
+def test_figure_leaves_out_the_columns_nothing_measured(tmp_path, monkeypatch):
+  no_depth = [dict(r, depth_mae='', floater_fraction='') for r in ROWS]
+  fig = _figure(monkeypatch, tmp_path, no_depth + [dict(r, depth_mae='') for r in LLFF])
+  assert [(_place(ax), ax.get_ylabel()) for ax in fig.axes] == [
+      ((0, 0), 'test PSNR (dB)'), ((0, 2), 'object PSNR (dB)'),
+      ((0, 3), 'object depth error (median rel.)'), ((1, 0), 'test PSNR (dB)'),
+      ((1, 1), 'floater share of the pixels')]
+
+
+def test_the_depth_table_covers_every_scene():
+  runs = report_data.group_runs([report_data.parse_row(r) for r in ROWS + LLFF + BLENDER])
+  rows = report_long.table_rows(report_long.seed_groups(runs), report_long.DEPTH_METRICS,
+                                costs=False)
+  assert [r[:3] for r in rows] == [['dtu', 'mip-NeRF', 2], ['dtu', 'FreeNeRF', 2],
+                                   ['dtu', 'FreeNeRF (M=4)', 1], ['llff', 'FreeNeRF', 1],
+                                   ['blender', 'RegNeRF', 1]]
+  # Final and half-budget depth MAE, then floater share: FreeNeRF's seeds end at 14 and 16 dB.
+  assert rows[1][3:] == [f'{(1 / 14 + 1 / 16) / 2:.4f} ({1 / 14:.4f} / {1 / 16:.4f})',
+                         '0.0833 (0.0833 / 0.0833)', '0.1500 (0.1600 / 0.1400)',
+                         '0.1800 (0.1800 / 0.1800)']
+  assert rows[3][3:] == ['0.0625', '0.0667', '0.1400', '0.1500']

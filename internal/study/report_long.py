@@ -1,6 +1,7 @@
-"""The long tier's report: test PSNR, object PSNR and object depth error against training time
-for every method (the mean over seeds as a line, their range as a band), and a table of the final
-and half-budget evaluations, from a points CSV (internal/study/run.py).
+"""The long tier's report: test PSNR, depth error and floater share on every scene kind, object
+PSNR and object depth error where the scene has object masks, against training time for every
+method (the mean over seeds as a line, their range as a band), and tables of the final and
+half-budget evaluations, from a points CSV (internal/study/run.py).
 
 The half-budget evaluation is the same run at half its training time, with its schedules half-way:
 what a run twice as long buys over it is an upper bound of what a finished half-length run would
@@ -26,9 +27,16 @@ KNOB_COLORS = {'num_samples': 'tab:orange', 'net_width': 'tab:cyan', 'matmul_dty
 # The figure's name of each scene kind, with the kind the tables use; the report's order of kinds.
 SCENE_TITLES = {'dtu': 'DTU-like (dtu)', 'llff': 'forward-facing (llff)',
                 'blender': 'object on white (blender)'}
-# The panels of the figure: column, axis label.
-PANELS = (('psnr', 'test PSNR (dB)'), ('object_psnr', 'object PSNR (dB)'),
-          ('object_depth_median_rel', 'object depth error (median rel.)'))
+# The metrics of the main table and of the knob and Fig. 2 tables (whose figures show the first
+# two): column, axis label.
+METRICS = (('psnr', 'test PSNR (dB)'), ('object_psnr', 'object PSNR (dB)'),
+           ('object_depth_median_rel', 'object depth error (median rel.)'))
+# What the generator's exact depth gives on every scene: the second table's metrics.
+DEPTH_METRICS = (('depth_mae', 'depth error (MAE along the ray)'),
+                 ('floater_fraction', 'floater share of the pixels'))
+# The columns of the main figure; a scene kind's row leaves out those not measured on it (the
+# object metrics need object masks, which only the DTU layout has).
+FIGURE_PANELS = (METRICS[0],) + DEPTH_METRICS + METRICS[1:]
 
 
 def variant(run):
@@ -89,33 +97,41 @@ def _legend_label(name, seed_counts):
   return f"{name}, {counts} seed{'s' * (high > 1)}"
 
 
+def _measured(groups, kind, key):
+  """True when some curve of scene `kind` has values of `key`."""
+  return any(curve(runs, key) is not None for (k, _), runs in groups.items() if k == kind)
+
+
 def figure(groups, out_dir):
-  """long_tier.png: a row per scene kind, a panel per PANELS column; one colour per method
-  (FreeNeRF's M variant dashed), the seed range as a band; the legend below the figure."""
+  """long_tier.png: a row per scene kind, a column per FIGURE_PANELS metric measured on any kind
+  (a row has no panel of a metric not measured on its kind); one colour per method (variants
+  dashed), the seed range as a band; the legend below the figure."""
   kinds, variants = _order(groups)
   labels = {name: _legend_label(variant_name(name),
                                [len(runs) for (_, v), runs in groups.items() if v == name])
             for name in variants}
-  fig, axes = plots.grid(len(kinds), len(PANELS), width=3.6, height=2.6)
+  measured = {(kind, key) for kind in kinds for key, _ in FIGURE_PANELS
+              if _measured(groups, kind, key)}
+  panels = [(key, label) for key, label in FIGURE_PANELS
+            if any((kind, key) in measured for kind in kinds)]
+  fig, axes = plots.grid(len(kinds), len(panels), width=3.3, height=2.6)
   for i, kind in enumerate(kinds):
-    for j, (key, label) in enumerate(PANELS):
+    for j, (key, label) in enumerate(panels):
       ax = axes[i][j]
-      drawn = False
+      if (kind, key) not in measured:
+        ax.remove()
+        continue
       for name in variants:
         seed_runs = groups.get((kind, name))
         points = curve(seed_runs, key) if seed_runs else None
         if points is None:
           continue
-        drawn = True
         seconds, mean, low, high = points
         color = plots.METHOD_COLORS.get(name.split(' ')[0])
         style = '--' if ' ' in name else '-'
         ax.plot(seconds / 60, mean, style, color=color, marker='o', markersize=3,
                 label=labels[name])
         ax.fill_between(seconds / 60, low, high, color=color, alpha=0.2, linewidth=0)
-      if not drawn:  # Object metrics need the DTU layout's object masks.
-        ax.text(0.5, 0.5, 'not measured on this scene', ha='center', va='center',
-                transform=ax.transAxes, fontsize=8, color='0.4')
       plots.style_axes(ax, f'{SCENE_TITLES.get(kind, kind)}, 3 views', 'training time (min)',
                        label, legend=False)
   # Three labels a row: wider rows run past the figure's edges.
@@ -143,9 +159,9 @@ def _spread(values, spec):
   return f'{np.mean(values):{spec}} ({cells})' if len(values) > 1 else cells
 
 
-def table_rows(groups):
-  """One row per (scene kind, variant): seeds, steps, ms per step, then for each PANELS column
-  its value at the end and at half the budget (mean over seeds, then each seed)."""
+def table_rows(groups, metrics=METRICS, costs=True):
+  """One row per (scene kind, variant): seeds, with `costs` steps and ms per step, then for each
+  of `metrics` its value at the end and at half the budget (mean over seeds, then each seed)."""
   kinds, variants = _order(groups)
   rows = []
   for kind in kinds:
@@ -154,10 +170,11 @@ def table_rows(groups):
       if not seed_runs:
         continue
       half = [_half(r) for r in seed_runs]
-      cells = [kind, variant_name(name), len(seed_runs),
-               _spread([r['step'] for r in seed_runs], '.0f'),
-               _spread([r['ms_per_step'] for r in seed_runs], '.0f')]
-      for key, _ in PANELS:
+      cells = [kind, variant_name(name), len(seed_runs)]
+      if costs:
+        cells += [_spread([r['step'] for r in seed_runs], '.0f'),
+                  _spread([r['ms_per_step'] for r in seed_runs], '.0f')]
+      for key, _ in metrics:
         spec = data.FORMATS[key][1]
         cells += [_spread([r.get(key) for r in seed_runs], spec),
                   _spread([h.get(key) if h else None for h in half], spec)]
@@ -202,7 +219,7 @@ def knob_table(runs, groups):
   against FreeNeRF (LONG_BASE) at its own seed.
 
   Returns:
-    (rows, base): rows of [setting, seeds, steps, ms per step, then per PANELS column its final
+    (rows, base): rows of [setting, seeds, steps, ms per step, then per METRICS column its final
     value and, after PSNR, the gain over FreeNeRF at the same seed (each cell the mean over
     seeds, then each seed)], FreeNeRF's own row and its half-time row first; base is
     {seed: FreeNeRF's run} ({} when none finished, and no rows). A knob run whose seed has no
@@ -217,7 +234,7 @@ def knob_table(runs, groups):
     values = [v for _, v in seed_values]
     cells = [label, len(values), _spread([v['step'] for v in values], '.0f'),
              _spread([v['ms_per_step'] for v in values], '.0f')]
-    for key, _ in PANELS:
+    for key, _ in METRICS:
       cells.append(_spread([v.get(key) for v in values], data.FORMATS[key][1]))
       if key == 'psnr':
         gains = [v['psnr'] - base[s]['psnr'] if s in base and data.finite(v.get('psnr'))
@@ -250,7 +267,7 @@ def knob_figure(runs, out_dir, groups):
                    KNOB_COLORS[fields[0]] if fields else plots.METHOD_COLORS['freenerf'],
                    '--' if seed_runs[0].get('occ_reg_range') is not None else '-'))
   fig, axes = plots.grid(1, 2, width=3.8, height=2.8)
-  for ax, (key, label) in zip(axes[0], PANELS[:2]):
+  for ax, (key, label) in zip(axes[0], METRICS[:2]):
     for name, seed_runs, color, style in series:
       points = curve(seed_runs, key) if seed_runs else None
       if points is None:
@@ -267,16 +284,16 @@ def knob_figure(runs, out_dir, groups):
 
 def fixed_ratio_table(runs, groups):
   """The paper's Fig. 2 on the DTU-like scene: rows of [visible share, seeds, steps, then each
-  PANELS column's final value], the fixed-mask runs by share, then mip-NeRF (100 % visible, the
+  METRICS column's final value], the fixed-mask runs by share, then mip-NeRF (100 % visible, the
   seeds' mean and values)."""
   fixed = _dtu_runs(runs, ('long_fixed_ratio',), lambda r: r['fixed_ratio'])
   mip = groups.get(('dtu', 'mipnerf'), [])
   rows = [[f"{r['fixed_ratio']:.0%}", 1, f"{r['step']:.0f}"]
-          + [_spread([r.get(key)], data.FORMATS[key][1]) for key, _ in PANELS] for r in fixed]
+          + [_spread([r.get(key)], data.FORMATS[key][1]) for key, _ in METRICS] for r in fixed]
   if fixed and mip:
     rows.append(['100 % (mip-NeRF)', len(mip), _spread([r['step'] for r in mip], '.0f')]
                 + [_spread([r.get(key) for r in mip], data.FORMATS[key][1])
-                   for key, _ in PANELS])
+                   for key, _ in METRICS])
   return rows
 
 
@@ -288,7 +305,7 @@ def fixed_ratio_figure(runs, out_dir, groups):
     return None
   mip = groups.get(('dtu', 'mipnerf'), [])
   fig, axes = plots.grid(1, 2, width=3.4, height=2.6)
-  for ax, (key, label) in zip(axes[0], PANELS[:2]):
+  for ax, (key, label) in zip(axes[0], METRICS[:2]):
     points = [(r['fixed_ratio'], r[key]) for r in fixed if data.finite(r.get(key))]
     if points:
       ax.plot(*zip(*points), '-o', color=plots.METHOD_COLORS['freenerf'], markersize=4,
@@ -309,6 +326,33 @@ def _markdown_table(header, rows):
           + ['| ' + ' | '.join(str(c) for c in row) + ' |' for row in rows] + [''])
 
 
+FIGURE_TEXT = ('test PSNR, depth error and floater share on every scene, object PSNR and object '
+               'depth error where it has object masks, vs training time')
+
+
+def _header(first, metrics):
+  """A table's header: the `first` cells, then each metric's final and half-budget column."""
+  return first + [cell for key, _ in metrics
+                  for cell in (data.FORMATS[key][0], data.FORMATS[key][0] + ' (half)')]
+
+
+def _main_section(groups, out_dir):
+  """The main figure and its two tables: (the figure's path, Markdown lines)."""
+  path = figure(groups, out_dir)
+  lines = [f'![{FIGURE_TEXT}](long_tier.png)', '',
+           'Each cell: the mean over seeds, then each seed. "half": the same runs at half their '
+           'training time (schedules half-way).', '']
+  lines += _markdown_table(_header(['Scene', 'Method', 'Seeds', 'Steps', 'ms/step'], METRICS),
+                           table_rows(groups))
+  lines += ['On every scene, against its exact depth: the depth MAE along the ray (in the units '
+            "of the scene's rays, so compare within a scene) and the floater share (the share "
+            'of pixels whose rendered depth lies in front of the true depth by more than '
+            "`evaluation.FLOATER_MARGIN` of the rays' [near, far]).", '']
+  lines += _markdown_table(_header(['Scene', 'Method', 'Seeds'], DEPTH_METRICS),
+                           table_rows(groups, DEPTH_METRICS, costs=False))
+  return path, lines
+
+
 def write_report(csv_path, out_dir):
   """Writes long_tier.png, long_knobs.png and long_fixed_ratio.png (those with runs) and
   results.md into out_dir; returns their paths (no figure, and a line saying so, when no
@@ -321,19 +365,14 @@ def write_report(csv_path, out_dir):
   if not groups:
     lines += ['No long-tier run has finished yet.', '']
   else:
-    paths.append(figure(groups, out_dir))
-    lines += ['![test PSNR, object PSNR and object depth error vs training time](long_tier.png)',
-              '', 'Each cell: the mean over seeds, then each seed. "half": the same runs at half '
-              'their training time (schedules half-way).', '']
-    header = ['Scene', 'Method', 'Seeds', 'Steps', 'ms/step']
-    for key, _ in PANELS:
-      header += [data.FORMATS[key][0], data.FORMATS[key][0] + ' (half)']
-    lines += _markdown_table(header, table_rows(groups))
+    path, section = _main_section(groups, out_dir)
+    paths.append(path)
+    lines += section
   knob_rows, base = knob_table(runs, groups)
   knob_path = knob_figure(runs, out_dir, groups) if base else None
   if knob_path:
     paths.append(knob_path)
-    names = [data.FORMATS[key][0] for key, _ in PANELS]
+    names = [data.FORMATS[key][0] for key, _ in METRICS]
     lines += ['## What a knob buys in the same time (DTU-like scene, FreeNeRF)', '',
               '![test and object PSNR vs training time, knobs changed](long_knobs.png)', '',
               'Each cell: the mean over seeds, then each seed. The gain: a run\'s test PSNR '
@@ -351,7 +390,7 @@ def write_report(csv_path, out_dir):
               'band], so below 100 % some bands show their sine without their cosine (below '
               '52 %, every band that shows).', '']
     lines += _markdown_table(['Visible', 'Seeds', 'Steps']
-                             + [data.FORMATS[key][0] for key, _ in PANELS],
+                             + [data.FORMATS[key][0] for key, _ in METRICS],
                              fixed_ratio_table(runs, groups))
   md_path = os.path.join(out_dir, 'results.md')
   with open(md_path, 'w') as f:

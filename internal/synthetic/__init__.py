@@ -3,7 +3,8 @@
 - `scenes`: primitives, materials, effects flags, camera rigs and the `SCENES` registry.
 - `raycast`: the vectorized numpy ray caster (`render`, `render_view`) and analytic queries
   (`hit_distance`, `surface_distance`).
-- `writers`: dataset layouts on disk (`write_scene`, `WRITERS`; Blender for now).
+- `writers`: dataset layouts on disk (`write_scene`, `WRITERS`: Blender, LLFF, and DTU in
+  RegNeRF's or the released FreeNeRF configs' tree).
 Command line: `python -m internal.synthetic --out DIR --scene spheres --res 64`.
 """
 from internal.synthetic.raycast import hit_distance

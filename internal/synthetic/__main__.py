@@ -6,6 +6,7 @@ Prints one line per written split (Blender), scan (DTU) or image folder (LLFF).
 import argparse
 import sys
 
+from internal import dtu
 from internal.synthetic import scenes
 from internal.synthetic import writers
 
@@ -32,6 +33,10 @@ def make_parser():
   parser.add_argument('--num_views', type=int, default=None,
                       help='dtu: views of the scan (default 49); llff: views (default 24)')
   parser.add_argument('--scan', type=int, default=8, help='dtu: scan number')
+  parser.add_argument('--layout', default='regnerf', choices=sorted(dtu.LAYOUTS),
+                      help="dtu: regnerf, RegNeRF's tree (Rectified/, Calibration/, idrmasks/), "
+                      "or release, the released FreeNeRF configs' (Rectified/images/, "
+                      'Rectified/Calibration/, Rectified/mask/)')
   parser.add_argument('--factors', type=int, nargs='+', default=[8],
                       help='llff: downsampling factors of the images_{f}/ folders')
   return parser
@@ -43,7 +48,7 @@ def writer_options(args):
     return dict(num_train=args.num_train, num_val=args.num_val, num_test=args.num_test)
   options = {} if args.num_views is None else dict(num_views=args.num_views)
   if args.format == 'dtu':
-    options.update(scan=args.scan)
+    options.update(scan=args.scan, layout=args.layout)
   elif args.format == 'llff':
     options.update(factors=tuple(args.factors))
   return options

@@ -12,7 +12,9 @@ Blender layout (what `internal.blender.load_blender` reads):
   {split}/r_{i}_depth.npy            float32 [res, res] z-depth, 0 where the background is seen
   synthetic.json                     how the scene was made (scene, resolution, seed, conventions)
 
-DTU layout (what `internal.dtu.load_dtu` reads with data_dir = OUT/Rectified; `write_dtu`):
+DTU layout (what `internal.dtu.load_dtu` reads with data_dir = OUT/Rectified; `write_dtu`),
+RegNeRF's tree; with layout='release' the released FreeNeRF configs' (`dtu.LAYOUTS`): the scans
+in Rectified/images/, the cameras in Rectified/Calibration/cal18/, the masks in Rectified/mask/:
   Rectified/scan{N}/rect_{i:03d}_3_r5000.png   8-bit RGB, i = view id + 1 (`_r7000` from i = 50)
   Rectified/scan{N}/rect_{i:03d}_depth.npy     float32 z-depth, 0 where the background is seen
   Calibration/cal18/pos_{i:03d}.txt            P = K [R | t] as 3 rows of 4 numbers (OpenCV axes,
@@ -184,29 +186,33 @@ def _write_dtu_view(scene, c2w, intrinsics, h, w, transform, paths):
   np.savetxt(calibration_path, camera.projection_matrix(intrinsics, c2w), fmt='%.17g')
 
 
-def write_dtu(scene, out_dir, res, seed=0, scan=8, num_views=dtu.NUM_VIEWS, height=None):
-  """Writes `scene` (a HemisphereRig scene such as 'table') in the DTU layout (module docstring).
+def write_dtu(scene, out_dir, res, seed=0, scan=8, num_views=dtu.NUM_VIEWS, height=None,
+              layout='regnerf'):
+  """Writes `scene` (a HemisphereRig scene such as 'table') in the DTU layout (module docstring)
+  of `layout`, a key of dtu.LAYOUTS ('regnerf' or 'release').
 
   Images are res wide and `height` (default 3/4 of res) high, both divisible by 4. The poses are
   deterministic (`seed` is only recorded). Returns one `SplitSummary` for the scan.
   """
   _check_rig(scene, scenes.HemisphereRig, 'DTU')
+  if layout not in dtu.LAYOUTS:
+    raise ValueError(f'DTU layout {layout!r}; use one of {", ".join(dtu.LAYOUTS)}')
   h, w = _image_size(res, height, (4,))
-  scan_dir = os.path.join(out_dir, 'Rectified', f'scan{scan}')
-  calibration_dir = os.path.join(out_dir, 'Calibration', 'cal18')
-  mask_dir = os.path.dirname(dtu.mask_path(os.path.join(out_dir, 'idrmasks'), scan, 0))
-  for folder in (scan_dir, calibration_dir, mask_dir):
+  tree = dtu.layout_at(out_dir, layout)
+  scan_dir = os.path.join(tree.data_dir, f'scan{scan}')
+  mask_dir = os.path.dirname(dtu.mask_path(tree.mask_dir, scan, 0))
+  for folder in (scan_dir, tree.calibration_dir, mask_dir):
     os.makedirs(folder, exist_ok=True)
   intrinsics, poses = dtu_intrinsics(scene, h, w), dtu_poses(scene.rig, num_views)
   transform = dtu.normalization(poses)
   for view_id, c2w in enumerate(poses):
     paths = (os.path.join(scan_dir, dtu.image_file(view_id)),
              os.path.join(scan_dir, dtu.depth_file(view_id)),
-             dtu.mask_path(os.path.join(out_dir, 'idrmasks'), scan, view_id),
-             dtu.calibration_path(os.path.join(out_dir, 'Rectified'), view_id))
+             dtu.mask_path(tree.mask_dir, scan, view_id),
+             dtu.calibration_path(tree.data_dir, view_id))
     _write_dtu_view(scene, c2w, intrinsics, h, w, transform, paths)
-  _write_metadata(scene, out_dir, res, seed, 'dtu', height=h, scan=scan,
-                  data_dir='Rectified', mask_dir='idrmasks')
+  _write_metadata(scene, out_dir, res, seed, 'dtu', height=h, scan=scan, layout=layout,
+                  data_dir=dtu.LAYOUTS[layout].scans, mask_dir=dtu.LAYOUTS[layout].masks)
   return [SplitSummary(f'scan{scan}', num_views, scan_dir)]
 
 
