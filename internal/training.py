@@ -72,10 +72,10 @@ def closing(stack, close):
   stack.push(exit_fn)
 
 
-def log_test_render(logger, render_fn, state, test_views, config, step, mask_step):
-  """Renders test view 0 (with the frequency mask of `mask_step`) into TensorBoard at `step`."""
+def log_test_render(logger, render_fn, state, test_views, chunk, step, mask_step):
+  """Renders test view 0 (with the frequency mask of `mask_step`) into TensorBoard at `step`, in
+  chunks of `chunk` rays."""
   rays = views_lib.image_rays(test_views, 0)
-  chunk = render_utils.chunk_size(config, render_fn, state.params, mask_step, rays)
   out = render_utils.render_image(render_fn, state.params, mask_step, rays, chunk)
   logger.image(step, 'test/rgb', out['rgb'])
   logger.image(step, 'test/rgb_target', test_views.images[0])
@@ -310,6 +310,7 @@ class Loop:
     self.config, self.state, self.start = config, state, start
     self.checkpointer, self.logger, self.bar, self.clock = checkpointer, logger, bar, clock
     self.evaluator, self.render_fn, self.test_views = evaluator, render_fn, test_views
+    self.render_chunk = None  # render_utils.chunk_size, measured at the first test render
     self.eval_times = eval_times  # the Config.eval_at_train_seconds still ahead
     self.guard = skip_guard.SkipGuard(config.max_consecutive_skipped_updates)
     self.last_step, self.last_seconds = start, clock.offset  # of the last stats logged
@@ -378,8 +379,13 @@ class Loop:
     with self.clock.paused():
       begin = time.perf_counter()
       record = self.clock.record(self.clock.train_seconds())
-      log_test_render(self.logger, self.render_fn, self.state, self.test_views, self.config, step,
-                      train_clock.schedule_step_of(self.config, step, record))
+      mask_step = train_clock.schedule_step_of(self.config, step, record)
+      if self.render_chunk is None:  # one probe compile per run, not per test render
+        self.render_chunk = render_utils.chunk_size(self.config, self.render_fn, self.state.params,
+                                                    mask_step,
+                                                    views_lib.image_rays(self.test_views, 0))
+      log_test_render(self.logger, self.render_fn, self.state, self.test_views, self.render_chunk,
+                      step, mask_step)
       self.logger.scalars(step, {'render_seconds': time.perf_counter() - begin}, prefix='test/')
 
   def check_skips(self, step):
