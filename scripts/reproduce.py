@@ -2,7 +2,7 @@ r"""One command per paper table: trains and evaluates every scene of a table, th
 tables.
 
     python -m scripts.reproduce --dataset dtu --views 3 6 9 --methods freenerf mipnerf regnerf \
-        --data_dir data/dtu --out runs/dtu [--gpus 4]
+        --data_dir data/dtu --out runs/dtu [--gpus 4 [--runs_per_gpu 2]]
     python -m scripts.reproduce --out runs/dtu --status      # done / running / waiting / failed
     python -m scripts.reproduce ... --dry_run                 # print the commands only
     python -m scripts.reproduce ... --slurm [--partition P] [--time HH:MM:SS] [--account A] \
@@ -12,7 +12,9 @@ Every (scene, views, method) is one run: `train.py` then `eval.py` with
 configs/{dataset}_{views}_{method}.gin, the data bindings of the scene, Config.checkpoint_dir =
 OUT/{scene}_{views}_{method} and then --gin_bindings (applied to every run, last, so they win).
 Runs go one after another, or one per GPU with --gpus N (CUDA_VISIBLE_DEVICES=i for each
-subprocess); --compile_cache DIR hands every subprocess JAX's persistent compilation cache. A
+subprocess), or K per GPU with --runs_per_gpu K (N x K at a time, worker i on GPU i % N, each
+process with XLA_PYTHON_CLIENT_PREALLOCATE=false so that none takes most of the GPU's memory
+for itself); --compile_cache DIR hands every subprocess JAX's persistent compilation cache. A
 second start skips finished runs (eval.py's metrics.json of the last step, or the runner's
 reproduce.done) and resumes interrupted ones (train.py restarts from its last
 checkpoint); failed runs are retried. A failed run is reported and the others go on. At the end
@@ -102,6 +104,9 @@ def make_parser():
   parser.add_argument('--gpus', type=int, default=0,
                       help='runs at a time, one per GPU (CUDA_VISIBLE_DEVICES=0..N-1); 0: one '
                       'at a time with the devices as they are')
+  parser.add_argument('--runs_per_gpu', type=int, default=1,
+                      help='runs sharing each of the --gpus at a time (small scenes leave a '
+                      "GPU idle); their processes allocate GPU memory as they need it")
   parser.add_argument('--compile_cache', default=None, metavar='DIR',
                       help="JAX's persistent compilation cache for every run (opt-in; the runs "
                       'of a table share a few step shapes, so each compiles once)')
@@ -204,7 +209,9 @@ def plan(args):
 
 # The plan beside the runs, so `--status --out OUT` needs no other flag.
 PLAN_FIELDS = ('dataset', 'views', 'methods', 'scenes', 'data_dir', 'mask_dir', 'no_masks',
-               'gin_bindings', 'gpus')
+               'gin_bindings', 'gpus', 'runs_per_gpu')
+# Saved plan fields that a value on the command line overrides (the others come from the file).
+MACHINE_FIELDS = {'gpus': 0, 'runs_per_gpu': 1}
 
 
 def save_plan(args):
@@ -225,7 +232,7 @@ def load_plan(args):
       sys.exit(f'error: {args.out} has no {PLAN_FILE}; pass --dataset, --data_dir (and --views, '
                '--methods, --scenes) as for the run')
     for key in PLAN_FIELDS:
-      if key == 'gpus' and args.gpus:
+      if key in MACHINE_FIELDS and getattr(args, key) != MACHINE_FIELDS[key]:
         continue
       setattr(args, key, saved.get(key, getattr(args, key)))
   return args
@@ -257,34 +264,43 @@ def is_done(run, max_steps=None):
   return run_status.read_state(run.run_dir, max_steps).status == 'done'
 
 
-def run_env(gpu, extra_env=None):
-  """The variables a run's subprocesses get on top of this process's environment: its GPU, then
-  `extra_env` (`child_env`)."""
+def worker_gpus(gpus, runs_per_gpu=1):
+  """The GPU of each worker: [None] (one worker, the devices as they are) when `gpus` is 0, else
+  gpus x runs_per_gpu workers, worker i on GPU i % gpus."""
+  return [None] if not gpus else [i % gpus for i in range(gpus * runs_per_gpu)]
+
+
+def run_env(gpu, extra_env=None, shared=False):
+  """The variables a run's subprocesses get on top of this process's environment: its GPU, no
+  memory preallocation when it `shared` the GPU with other runs (JAX would otherwise take 75 %
+  of it for each process), then `extra_env` (`child_env`)."""
   env = {} if gpu is None else {'CUDA_VISIBLE_DEVICES': str(gpu)}
+  if shared:
+    env['XLA_PYTHON_CLIENT_PREALLOCATE'] = 'false'
   env.update(extra_env or {})
   return env
 
 
-def env_prefix(gpu, extra_env=None):
+def env_prefix(gpu, extra_env=None, shared=False):
   """`run_env` as a shell prefix (the dry run's and the log's command lines)."""
-  return ''.join(f'{k}={shlex.quote(v)} ' for k, v in run_env(gpu, extra_env).items())
+  return ''.join(f'{k}={shlex.quote(v)} ' for k, v in run_env(gpu, extra_env, shared).items())
 
 
-def dry_run(runs, gpus, steps, extra_env=None):
-  lines, slot = [], 0
+def dry_run(runs, gpus, steps, extra_env=None, runs_per_gpu=1):
+  lines, slot, slots = [], 0, worker_gpus(gpus, runs_per_gpu)
   for run in runs:
     state = run_status.read_state(run.run_dir, steps[run.config])
     if state.status == 'done':
       lines.append(f'# {run.name}: done, skipped')
       continue
-    gpu = slot % gpus if gpus else None
+    gpu = slots[slot % len(slots)]
     slot += 1
     lines.append(f'# {run.name}: {state.status}' + (f' ({state.note})' if state.note else ''))
     for cmd in (run.train_cmd, run.eval_cmd):
-      lines.append(env_prefix(gpu, extra_env) + shlex.join(cmd))
+      lines.append(env_prefix(gpu, extra_env, runs_per_gpu > 1) + shlex.join(cmd))
   if gpus:
-    lines.append(f'# runs go to the next free of {gpus} GPUs; the numbers above are the first '
-                 'round')
+    lines.append(f'# runs go to the next free of {len(slots)} workers on {gpus} GPUs; the '
+                 'numbers above are the first round')
   return '\n'.join(lines)
 
 
@@ -327,14 +343,14 @@ def run_command(cmd, log, env, stop, started=None):
         return None
 
 
-def execute(run, gpu, stop, say, extra_env=None):
-  """Trains and evaluates one run (its subprocesses get `extra_env` on top of this process's
-  environment); True (done), False (failed) or None (interrupted)."""
+def execute(run, gpu, stop, say, extra_env=None, shared=False):
+  """Trains and evaluates one run (its subprocesses get `run_env(gpu, extra_env, shared)` on top
+  of this process's environment); True (done), False (failed) or None (interrupted)."""
   os.makedirs(run.run_dir, exist_ok=True)
   failed_path = os.path.join(run.run_dir, run_status.FAILED)
   running_path = os.path.join(run.run_dir, run_status.RUNNING)
   log_path = os.path.join(run.run_dir, run_status.LOG)
-  env = dict(os.environ, PYTHONUNBUFFERED='1', **run_env(gpu, extra_env))
+  env = dict(os.environ, PYTHONUNBUFFERED='1', **run_env(gpu, extra_env, shared))
   if os.path.exists(failed_path):
     os.remove(failed_path)
   try:
@@ -347,7 +363,7 @@ def execute(run, gpu, stop, say, extra_env=None):
         marker = {'pid': os.getpid(), 'host': socket.gethostname(), 'gpu': gpu, 'stage': stage,
                   'started': time.time()}
         _write_json(running_path, marker)
-        log.write(f'$ {env_prefix(gpu, extra_env)}{shlex.join(cmd)}\n')
+        log.write(f'$ {env_prefix(gpu, extra_env, shared)}{shlex.join(cmd)}\n')
         log.flush()
         # The subprocess's pid too: it may outlive a runner killed with SIGKILL.
         code = run_command(cmd, log, env, stop,
@@ -370,9 +386,10 @@ def execute(run, gpu, stop, say, extra_env=None):
       os.remove(running_path)
 
 
-def run_all(runs, gpus, say, extra_env=None):
-  """Runs `runs` on max(gpus, 1) workers (`execute`'s extra_env for every subprocess); {name: True
-  / False / None}. Ctrl-C stops them all (the interrupted runs resume on the next start)."""
+def run_all(runs, gpus, say, extra_env=None, runs_per_gpu=1):
+  """Runs `runs` on the workers of `worker_gpus` (`execute`'s extra_env for every subprocess);
+  {name: True / False / None}. Ctrl-C stops them all (the interrupted runs resume on the next
+  start)."""
   todo = queue.Queue()
   for run in runs:
     todo.put(run)
@@ -389,13 +406,14 @@ def run_all(runs, gpus, say, extra_env=None):
           say(f'{run.name}: running in another process, skipped')
           continue
         say(f'{run.name}: started' + (f' on GPU {gpu}' if gpu is not None else ''))
-        results[run.name] = execute(run, gpu, stop, say, extra_env)
+        results[run.name] = execute(run, gpu, stop, say, extra_env, runs_per_gpu > 1)
     finally:
       finished.set()
 
-  finished = [threading.Event() for _ in range(max(gpus, 1))]
-  for i, event in enumerate(finished):
-    threading.Thread(target=worker, args=(i if gpus else None, event), daemon=True).start()
+  slots = worker_gpus(gpus, runs_per_gpu)
+  finished = [threading.Event() for _ in slots]
+  for gpu, event in zip(slots, finished):
+    threading.Thread(target=worker, args=(gpu, event), daemon=True).start()
 
   def wait():
     # Polls with sleep: a Ctrl-C that interrupts Thread.join can mark a live thread as finished
@@ -450,6 +468,11 @@ def submit_to_slurm(args, runs, steps, opts):
   return 0
 
 
+def workers(args):
+  """How many runs go at a time on this machine."""
+  return len(worker_gpus(args.gpus, args.runs_per_gpu))
+
+
 def _raise_interrupt(signum, frame):
   raise KeyboardInterrupt
 
@@ -493,9 +516,9 @@ def run_here(args, runs, steps):
   # SIGTERM stops like Ctrl-C: the subprocesses are terminated, not left running unwatched.
   previous = signal.signal(signal.SIGTERM, _raise_interrupt)
   try:
-    results = run_all(todo, args.gpus, say, child_env(args))
+    results = run_all(todo, args.gpus, say, child_env(args), args.runs_per_gpu)
   except KeyboardInterrupt:
-    print(status_text(runs, args.gin_bindings, args.gpus or 1))
+    print(status_text(runs, args.gin_bindings, workers(args)))
     return 130
   finally:
     signal.signal(signal.SIGTERM, previous)
@@ -505,7 +528,7 @@ def run_here(args, runs, steps):
     write()
   elif all(is_done(run, steps[run.config]) for run in runs):  # The last task of a Slurm table.
     slurm.exclusively(out, write)
-  print(status_text(runs, args.gin_bindings, args.gpus or 1))
+  print(status_text(runs, args.gin_bindings, workers(args)))
   failed = [name for name, ok in results.items() if ok is False]
   if failed:
     print(f'error: {len(failed)} run(s) failed: {", ".join(failed)} (see their reproduce.log; a '
@@ -518,6 +541,8 @@ def main(argv=None):
   args = load_plan(make_parser().parse_args(sys.argv[1:] if argv is None else argv))
   if args.gpus < 0:
     sys.exit('error: --gpus must be 0 (one run at a time) or a GPU count')
+  if args.runs_per_gpu < 1 or (args.runs_per_gpu > 1 and not args.gpus):
+    sys.exit('error: --runs_per_gpu K needs K >= 1 and --gpus N (the runs at a time are N x K)')
   if args.data_dir is None:
     sys.exit('error: pass --data_dir, the dataset root (docs/data.md)')
   try:
@@ -527,14 +552,14 @@ def main(argv=None):
     sys.exit(f'error: {e}')
   if args.status:
     queue = slurm.queue(os.path.abspath(args.out), print)
-    print(status_text(runs, args.gin_bindings, slurm.running(queue) or args.gpus or 1, queue))
+    print(status_text(runs, args.gin_bindings, slurm.running(queue) or workers(args), queue))
     return 0
   if args.run_name and args.run_name not in [run.name for run in runs]:
     sys.exit(f'error: {args.run_name} is not a run of the plan in {args.out}/{PLAN_FILE}')
   steps = max_steps_of(runs, args.gin_bindings)
   runs = [dataclasses.replace(run, max_steps=steps[run.config]) for run in runs]
   if args.dry_run and not opts:
-    print(dry_run(runs, args.gpus, steps, child_env(args)))
+    print(dry_run(runs, args.gpus, steps, child_env(args), args.runs_per_gpu))
     return 0
   check_inputs(args)
   if not args.run_name:  # A Slurm task runs the plan its submission saved.

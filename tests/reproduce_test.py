@@ -191,6 +191,51 @@ def test_compile_cache_reaches_every_subprocess(tmp_path):
                                           f'JAX_COMPILATION_CACHE_DIR={os.path.abspath("cache")} ')
 
 
+def test_runs_per_gpu_shares_each_gpu_among_k_runs_at_once(tmp_path):
+  """--gpus 2 --runs_per_gpu 2: four runs at once, two per GPU, none preallocating; with one run
+  per GPU the variable is left alone."""
+  assert reproduce.worker_gpus(0, 1) == [None]
+  assert reproduce.worker_gpus(2, 1) == [0, 1]
+  assert reproduce.worker_gpus(2, 3) == [0, 1, 0, 1, 0, 1]
+  probe = ('import os, sys, time; start = time.time(); time.sleep(1.5); '
+           'print("saw", os.environ.get("CUDA_VISIBLE_DEVICES"), '
+           'os.environ.get("XLA_PYTHON_CLIENT_PREALLOCATE"), start, time.time())')
+  def probe_run(name):
+    return reproduce.Run(name, 'dtu', 'scan8', 3, 'freenerf', 'x.gin', str(tmp_path / name),
+                         (sys.executable, '-c', probe), (sys.executable, '-c', ''))
+  def seen(run):
+    with open(os.path.join(run.run_dir, run_status.LOG)) as f:
+      log = f.read()
+    gpu, preallocate, start, end = log.split('saw ')[1].split()[:4]
+    return gpu, preallocate, float(start), float(end), log
+  shared = [probe_run(f's{k}') for k in range(4)]
+  assert reproduce.run_all(shared, 2, lambda text: None, None, 2) == {
+      r.name: True for r in shared}
+  facts = [seen(run) for run in shared]
+  assert sorted(f[0] for f in facts) == ['0', '0', '1', '1']
+  assert all(f[1] == 'false' for f in facts)
+  assert all('XLA_PYTHON_CLIENT_PREALLOCATE=false ' in f[4] for f in facts)  # as logged
+  assert max(f[2] for f in facts) < min(f[3] for f in facts)  # all four ran at once
+  alone = [probe_run(f'a{k}') for k in range(2)]
+  assert reproduce.run_all(alone, 2, lambda text: None) == {r.name: True for r in alone}
+  assert sorted(seen(run)[:2] for run in alone) == [('0', 'None'), ('1', 'None')]
+
+
+def test_runs_per_gpu_in_the_dry_run_and_its_bad_values(tmp_path, capsys):
+  out = str(tmp_path / 'out')
+  common = ['--dataset', 'dtu', '--views', '3', '--methods', 'freenerf', '--scenes', '8', '21',
+            '40', '--data_dir', str(tmp_path), '--out', out]
+  assert reproduce.main(common + ['--gpus', '1', '--runs_per_gpu', '2', '--dry_run']) == 0
+  commands = [l for l in capsys.readouterr().out.splitlines() if 'train.py' in l]
+  assert len(commands) == 3
+  assert all(l.startswith('CUDA_VISIBLE_DEVICES=0 XLA_PYTHON_CLIENT_PREALLOCATE=false ')
+             for l in commands)
+  for bad in (['--runs_per_gpu', '2'], ['--gpus', '2', '--runs_per_gpu', '0']):
+    with pytest.raises(SystemExit) as e:
+      reproduce.main(common + bad + ['--dry_run'])
+    assert '--runs_per_gpu' in str(e.value) and '\n' not in str(e.value)
+
+
 @pytest.mark.slow
 def test_stopping_leaves_an_interrupted_run_waiting(tmp_path):
   run = reproduce.Run('slow', 'dtu', 'scan8', 3, 'freenerf', 'x.gin', str(tmp_path / 'slow'),
