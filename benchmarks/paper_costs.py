@@ -217,11 +217,14 @@ def measure(name, steps, extra_bindings=()):
           'mlp_tflop_per_step': mlp_flops_per_step(config, model) / 1e12}
 
 
-def _child(name, steps, extra_bindings=()):
+def _child(name, steps, extra_bindings=(), timeout=None):
+  """`measure` of NAME in a child process; past `timeout` seconds the child is killed and
+  subprocess.TimeoutExpired raised."""
   out = subprocess.run([sys.executable, '-m', 'benchmarks.paper_costs', '--child', name,
                         str(steps)]
                        + list(extra_bindings),
-                       cwd=common.ROOT, capture_output=True, text=True, check=False)
+                       cwd=common.ROOT, capture_output=True, text=True, check=False,
+                       timeout=timeout)
   if out.returncode != 0:
     raise RuntimeError(f'measuring {name} failed: {out.stderr.strip().splitlines()[-1:]}')
   return json.loads(out.stdout.strip().splitlines()[-1])
@@ -244,21 +247,26 @@ def plan(names):
 
 
 def projected(names=None, steps=2, *, card=DEFAULT_CARD, measured=None, progress=print,
-              extra_bindings=()):
+              extra_bindings=(), measure=None):
   """Measures one config per signature and projects every named config's run; `extra_bindings`
-  change the measured step only (smoke checks), not the projected facts.
+  change the measured step only (smoke checks), not the projected facts. `measure(name,
+  signature)`, when given, replaces the measurement of the first config of each signature (it
+  returns `measure`'s dict, at least config and step_s): benchmarks/gpu_tier.py caches with it.
 
   Returns a list of dicts: config, steps, rays, samples_per_ray, patch_rays, mlp_tflop_per_step,
   mlp_gb_per_step, step_s (measured here), measured_as (the config whose measurement it shares),
   run_h (projected on this machine), and the GPU columns of `gpu_columns` for `card` and
   `measured`.
   """
+  if measure is None:
+    def measure(name, sig):  # pylint: disable=unused-argument
+      progress(f'measuring {name} ({steps} timed steps after a compiling one) ...')
+      return _child(name, steps, extra_bindings)
   here = {}
   rows = []
   for name, facts, sig in plan(names or paper_configs()):
     if sig not in here:
-      progress(f'measuring {name} ({steps} timed steps after a compiling one) ...')
-      here[sig] = _child(name, steps, extra_bindings)
+      here[sig] = measure(name, sig)
     m = here[sig]
     rows.append(dict(facts, config=name, step_s=m['step_s'], measured_as=m['config'],
                      run_h=facts['steps'] * m['step_s'] / 3600))
