@@ -9,9 +9,9 @@ config.gin names another loader or scene) is refused unless --force.
 import json
 import os
 
-from internal import cli
-from internal import evaluation
-from internal import experiment
+from internal.run import cli
+from internal.run import evaluation
+from internal.run import experiment
 
 evaluate = evaluation.evaluate
 

@@ -5,7 +5,7 @@
 
 Writes <checkpoint_dir>/render_step_<N>/<source>[_factor<K>]/ with <quantity>.mp4 and
 <quantity>/<frame>.png for rgb, depth (disparity for LLFF), acc and, with --normals, normals. The
-path's settings are `RenderConfig` gin bindings (internal/render_config.py); the path is the
+path's settings are `RenderConfig` gin bindings (internal/config/render_config.py); the path is the
 Blender orbit, the LLFF spiral or the DTU spiral, chosen by Config.dataset_loader.
 --compare_checkpoint_dirs renders the test views of two runs, each with its own saved config.gin
 (plus --gin_bindings), into ground truth | first run | second run videos under the second run.
@@ -16,17 +16,17 @@ import time
 
 import numpy as np
 
-from internal import camera_paths
-from internal import cli
-from internal import experiment
-from internal import parallel
-from internal import render_config
-from internal import render_utils
-from internal import train_clock
-from internal import video
-from internal import views as views_lib
-from internal.errors import ConfigError
-from internal.errors import DatasetError
+from internal.config import render_config
+from internal.core.errors import ConfigError
+from internal.core.errors import DatasetError
+from internal.core import parallel
+from internal.data import views as views_lib
+from internal.geometry import camera_paths
+from internal.run import cli
+from internal.run import experiment
+from internal.run import render_utils
+from internal.run import train_clock
+from internal.run import video
 
 
 def add_flags(parser):

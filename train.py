@@ -8,11 +8,11 @@ anything is written), a run folder in use, a run that only skips updates or a fa
 """
 import sys
 
-from internal import cli
-from internal import config_docs
-from internal import experiment
-from internal import parallel
-from internal import training
+from internal.config import config_docs
+from internal.core import parallel
+from internal.run import cli
+from internal.run import experiment
+from internal.run import training
 
 
 def add_flags(parser):

@@ -22,8 +22,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from benchmarks import common
-from internal import models
-from internal import train_utils
+from internal.core import models
+from internal.run import train_utils
 
 
 def _autodiff_bf16_dense(features, matmul_dtype):

@@ -53,7 +53,7 @@ def mlp_macs_per_sample(mlp, point_dims, view_dims):
 
 def random_batch(num_rays, seed=0):
   """Rays through a unit-scale scene from a sphere of radius 4 (Blender-like), random colours."""
-  from internal.rays import Batch, Rays
+  from internal.geometry.rays import Batch, Rays
   rng = np.random.default_rng(seed)
   target = rng.normal(size=(num_rays, 3)) * 0.3
   origins = rng.normal(size=(num_rays, 3))
@@ -69,8 +69,8 @@ def random_batch(num_rays, seed=0):
 
 def build(rays, samples, model_overrides, config_overrides):
   """(config, model, batch) of one setting; FreeNeRF ('paper' mask mid-schedule) by default."""
-  from internal import configs
-  from internal import models
+  from internal.config import configs
+  from internal.core import models
   bindings = ['Config.max_steps = 1000', "Config.freq_reg_mode = 'paper'"]
   bindings += [f'Config.{k} = {v!r}' for k, v in config_overrides.items()]
   config = configs.load_config([], bindings)
@@ -85,7 +85,7 @@ def initial_state(model, config, rays, step=None):
   `step` when given (400: mid-schedule, the frequency mask partly open)."""
   import jax
   import jax.numpy as jnp
-  from internal import train_utils
+  from internal.run import train_utils
   some = jax.tree_util.tree_map(lambda x: x.reshape(-1, x.shape[-1])[:8], rays)
   state = train_utils.create_train_state(model, config, some)
   return state if step is None else state.replace(step=jnp.asarray(step, jnp.int32))

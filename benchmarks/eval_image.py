@@ -16,12 +16,13 @@ import time
 import numpy as np
 
 from benchmarks import common
-from internal import camera
-from internal import configs
-from internal import image_metrics
-from internal import lpips
-from internal import models
-from internal import render_utils
+from internal.config import configs
+from internal.core import image_metrics
+from internal.core import lpips
+from internal.core import models
+from internal.geometry import camera
+from internal.geometry import poses as poses_lib
+from internal.run import render_utils
 
 SIZES = {'dtu': (300, 400, 'cone'), 'llff': (378, 504, 'cylinder')}
 
@@ -31,7 +32,7 @@ def test_rays(dataset):
   h, w, _ = SIZES[dataset]
   focal = 1.2 * w
   # LLFF works in the average-camera frame, looking down -z; DTU-like cameras face the origin.
-  c2w = np.eye(4) if dataset == 'llff' else camera.look_at(eye=(0.0, -3.0, 0.5),
+  c2w = np.eye(4) if dataset == 'llff' else poses_lib.look_at(eye=(0.0, -3.0, 0.5),
                                                            target=(0.0, 0.0, 0.0))
   rays = camera.rays_from_camera(c2w, h, w, focal, near=0.5, far=3.5)
   if dataset == 'llff':

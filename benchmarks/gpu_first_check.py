@@ -50,7 +50,7 @@ import time
 import traceback
 
 from benchmarks import gpu_tier
-from internal.study.run import write_json
+from internal.experiments.study.run import write_json
 
 CONFIGS = {'freenerf': 'dtu_3_freenerf', 'regnerf': 'dtu_3_regnerf'}
 ESTIMATE_S = {'machine': 10, 'steps_freenerf_default': 70, 'steps_regnerf_default': 80,
@@ -113,7 +113,7 @@ class Context:
 
 def ensure_scene(ctx):
   """Generates the DTU-like scene once, in a temporary folder renamed when complete."""
-  from internal.synthetic import scenes, writers
+  from internal.data.synthetic import scenes, writers
   if not os.path.isdir(ctx.scene):
     shutil.rmtree(ctx.scene + '.tmp', ignore_errors=True)
     writers.write_scene(scenes.get_scene('table'), ctx.scene + '.tmp', ctx.res, fmt='dtu', scan=8)
@@ -177,7 +177,7 @@ def step_part(method, precision, ctx):
   import jax
   import numpy as np
   from benchmarks import paper_costs
-  from internal import experiment, parallel, training
+  from internal.run import experiment, parallel, training
   ensure_scene(ctx)
   inputs = training.load_inputs(ctx.config(method, 'steps_run'))  # never written
   config, model = inputs.config, inputs.model
@@ -203,7 +203,7 @@ def step_part(method, precision, ctx):
 
 
 def train_part(ctx):
-  from internal import train_clock, training
+  from internal.run import train_clock, training
   ensure_scene(ctx)
   config = ctx.config('freenerf', 'train_run')
   training.train(config)
@@ -218,7 +218,7 @@ def train_part(ctx):
 
 
 def eval_part(ctx):
-  from internal import evaluation
+  from internal.run import evaluation
   config = ctx.config('freenerf', 'train_run')
   summary = evaluation.evaluate(config)
   height = ctx.res * 3 // 4
@@ -236,7 +236,7 @@ PART_FNS.update({f'steps_{m}_{p}': functools.partial(step_part, m, p) for m in C
 
 def run_part(name, ctx):
   """(result, None) or (None, failure) of one part; a failure is recorded, not raised."""
-  from internal import errors
+  from internal.core import errors
   start = time.perf_counter()
   try:
     result = PART_FNS[name](ctx)

@@ -22,7 +22,7 @@ every group is measured: seconds per step of each paper config on this machine, 
 step per group of configs that do the same work: benchmarks/paper_costs.py), machine.txt (the
 card and JAX), and the study's data/, runs/, pilots.json, progress.json, points.csv and report/
 (test PSNR, depth error, floater share and the object metrics against training time:
-internal/study/report_long.py).
+internal/experiments/study/report_long.py).
 Resumable like the study: a finished run is not trained again, a cached group not measured
 again. Nothing else depends on it; it refuses to run without a GPU unless --allow_cpu.
 """
@@ -36,10 +36,10 @@ import threading
 import time
 
 from benchmarks import paper_costs
-from internal import errors
-from internal import stop_signals
-from internal.study import plan
-from internal.study import run as study_run
+from internal.core import errors
+from internal.experiments.study import plan
+from internal.experiments.study import run as study_run
+from internal.run import stop_signals
 
 GPU_PLATFORMS = ('gpu', 'cuda', 'rocm')
 TINY_CONFIGS = ('dtu_3_freenerf',)

@@ -107,8 +107,8 @@ def _bindings(name, data_dir):
 def load(name, data_dir, extra_bindings=()):
   """(config, model) of configs/NAME.gin with a generated scene under data_dir (and any
   `extra_bindings` after the config's own: the tests shrink the step with them)."""
-  from internal import configs
-  from internal import experiment
+  from internal.config import configs
+  from internal.run import experiment
   path = os.path.join(common.ROOT, 'configs', f'{name}.gin')
   config = configs.load_config([path], _bindings(name, data_dir) + list(extra_bindings))
   return config, experiment.build_model(config)
@@ -133,7 +133,7 @@ def signature(config, model):
 def configured_mlp(model):
   """The model's MLP: its own field, else the gin-configured MLP() it builds (call while the
   config's gin bindings are in force)."""
-  from internal import models
+  from internal.core import models
   for field in ('mlp', 'coarse_mlp'):
     mlp = getattr(model, field, None) if field in type(model).__dataclass_fields__ else None
     if mlp is not None:
@@ -195,8 +195,8 @@ def mlp_flops_per_step(config, model):
 def measure(name, steps, extra_bindings=()):
   """The median step time of configs/NAME.gin on this machine (run in a child process)."""
   import jax
-  from internal import experiment
-  from internal import train_utils
+  from internal.run import experiment
+  from internal.run import train_utils
   with tempfile.TemporaryDirectory() as tmp:
     dataset = name.split('_')[0]
     data_dir = os.path.join(tmp, 'Rectified') if dataset == 'dtu' else tmp

@@ -4,7 +4,7 @@
 
 Each line: the difference, the measure and its value. The release's formulas are written here
 from their description in the doc (float32, as the release runs them); ours are the project's
-functions. `--scene_dir` (a generated DTU-layout scene, `python -m internal.synthetic --format
+functions. `--scene_dir` (a generated DTU-layout scene, `python -m internal.data.synthetic --format
 dtu`) adds the DTU resize and LPIPS input-range rows; without it a 64-wide scene is generated in
 a temporary folder.
 """
@@ -18,13 +18,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from internal import camera
-from internal import dtu
-from internal import encoding
-from internal import image_metrics
-from internal import lpips
-from internal import ray_sampling
-from internal import rendering
+from internal.core import encoding
+from internal.core import image_metrics
+from internal.core import lpips
+from internal.core import ray_sampling
+from internal.core import rendering
+from internal.data import dtu
+from internal.geometry import camera
 
 
 def _row(name, measure, value):
@@ -129,7 +129,7 @@ def main(argv=None):
   percentile_rows()
   scene_dir = args.scene_dir
   if scene_dir is None:
-    from internal.synthetic import scenes, writers
+    from internal.data.synthetic import scenes, writers
     scene_dir = tempfile.mkdtemp()
     writers.write_scene(scenes.get_scene('table'), scene_dir, 64, fmt='dtu', scan=8)
   scene_rows(scene_dir)

@@ -14,7 +14,7 @@ import sys
 import jax
 
 from benchmarks import common
-from internal import train_utils
+from internal.run import train_utils
 
 
 def step_temp_gib(name):

@@ -28,7 +28,7 @@ def measure_step(name, steps, quick=False):
   """One setting in this process: step time, the MLP-only time of the same shapes, peak memory.
   `quick` takes the QUICK (tiny) shapes of the setting."""
   import jax
-  from internal import train_utils
+  from internal.run import train_utils
   rays, samples, model_over, config_over = (common.QUICK if quick else common.SETTINGS)[name]
   config, model, batch = common.build(rays, samples, model_over, config_over)
   batch = jax.device_put(batch)
@@ -93,7 +93,7 @@ def measure_matmul(repeats=5):
 def measure_render(chunk=4096):
   """Eval rays/s of the paper model (2 x 128 samples) at the chunk size."""
   import jax
-  from internal import render_utils
+  from internal.run import render_utils
   config, model, batch = common.build(chunk, 128, {}, {})
   state = common.initial_state(model, config, batch.rays)
   render = render_utils.make_render_fn(model, config)

@@ -15,9 +15,9 @@ import jax
 import numpy as np
 
 from benchmarks import common
-from internal import configs
-from internal import models
-from internal import train_utils
+from internal.config import configs
+from internal.core import models
+from internal.run import train_utils
 
 
 def build_step(bindings, num_samples, batch):

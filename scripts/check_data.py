@@ -17,8 +17,8 @@ import argparse
 import os
 import sys
 
-from internal import data_check
-from internal import errors
+from internal.core import errors
+from internal.data import data_check
 
 
 def make_parser():

@@ -14,9 +14,9 @@ import sys
 
 import numpy as np
 
-from internal import colmap
-from internal import colmap_llff
-from internal import llff
+from internal.data import colmap
+from internal.data import colmap_llff
+from internal.data import llff
 
 
 def make_parser():

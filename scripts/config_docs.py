@@ -9,7 +9,7 @@ configs.
 import argparse
 import sys
 
-from internal import config_docs
+from internal.config import config_docs
 
 
 def make_parser():

@@ -12,8 +12,8 @@ Writes DIR/tables.md and DIR/tables.csv (DIR defaults to RUNS_DIR).
 import argparse
 import sys
 
-from internal import cli
-from internal import tables
+from internal.experiments import tables
+from internal.run import cli
 
 
 def make_parser():

@@ -13,9 +13,9 @@ printed (docs/data.md, "Your own photos").
 import argparse
 import sys
 
-from internal import cli
-from internal import data_check
-from internal import photos
+from internal.data import data_check
+from internal.data import photos
+from internal.run import cli
 
 
 def make_parser():

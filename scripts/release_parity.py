@@ -78,7 +78,7 @@ def read_results(path):
 def make_scene(scene_dir):
   if os.path.isdir(os.path.join(scene_dir, 'Rectified')):
     return
-  from internal.synthetic import scenes, writers  # only the first start needs the generator
+  from internal.data.synthetic import scenes, writers  # only the first start needs the generator
   writers.write_scene(scenes.get_scene('table'), scene_dir, 400, fmt='dtu', scan=8)
 
 

@@ -6,7 +6,7 @@ tables.
     python -m scripts.reproduce --out runs/dtu --status      # done / running / waiting / failed
     python -m scripts.reproduce ... --dry_run                 # print the commands only
     python -m scripts.reproduce ... --slurm [--partition P] [--time HH:MM:SS] [--account A] \
-        [--gpus_per_task 1] [--max_parallel N]          # one sbatch array job (internal/slurm.py)
+        [--gpus_per_task 1] [--max_parallel N]          # one sbatch array job (internal/experiments/slurm.py)
 
 Every (scene, views, method) is one run: `train.py` then `eval.py` with
 configs/{dataset}_{views}_{method}.gin, the data bindings of the scene, Config.checkpoint_dir =
@@ -48,12 +48,12 @@ import threading
 import time
 from typing import Optional, Tuple
 
-from internal import data_check
-from internal import dtu
-from internal import errors
-from internal import run_status
-from internal import slurm
-from internal import tables
+from internal.core import errors
+from internal.data import data_check
+from internal.data import dtu_layout
+from internal.experiments import run_status
+from internal.experiments import slurm
+from internal.experiments import tables
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 CONFIG_DIR = os.path.join(ROOT, 'configs')
@@ -159,7 +159,7 @@ def _quote(text):
 def data_bindings(dataset, data_dir, scene):
   """The bindings that point a run at its scene (see the module doc)."""
   if dataset == 'dtu':  # RegNeRF's tree where none is there yet: check_inputs stops a real run.
-    return [f"Config.data_dir = {_quote(dtu.find_layout(data_dir, 'regnerf').data_dir)}",
+    return [f"Config.data_dir = {_quote(dtu_layout.find_layout(data_dir, 'regnerf').data_dir)}",
             f'Config.dtu_scan = {int(scene[4:])}']
   return [f'Config.data_dir = {_quote(os.path.join(data_dir, scene))}']
 
@@ -195,7 +195,7 @@ def mask_dir_of(args):
   other datasets)."""
   if args.dataset != 'dtu' or args.no_masks:
     return None
-  return os.path.abspath(args.mask_dir or dtu.find_layout(args.data_dir, 'regnerf').mask_dir)
+  return os.path.abspath(args.mask_dir or dtu_layout.find_layout(args.data_dir, 'regnerf').mask_dir)
 
 
 def plan(args):
@@ -240,7 +240,7 @@ def load_plan(args):
 
 def max_steps_of(runs, bindings):
   """{config path: Config.max_steps} with the extra bindings applied (parses each file once)."""
-  from internal import configs  # parses gin files; only --status needs it
+  from internal.config import configs  # parses gin files; only --status needs it
   steps = {}
   for run in runs:
     if run.config not in steps:
@@ -440,7 +440,7 @@ def child_env(args):
 
 
 def write_tables(out, tables_dir, say):
-  """The tables of the runs in OUT (internal/tables.py); its errors are reported, not raised."""
+  """The tables of the runs in OUT (internal/experiments/tables.py); its errors are reported, not raised."""
   try:
     paths, notes = tables.make_tables(out, tables_dir)
   except errors.FreenerfError as e:
@@ -487,7 +487,7 @@ def check_inputs(args):
              f'python -m scripts.check_data --dataset {args.dataset} DIR)')
   if args.dataset == 'dtu':
     try:
-      print(f'DTU layout: {dtu.find_layout(args.data_dir).describe()}')
+      print(f'DTU layout: {dtu_layout.find_layout(args.data_dir).describe()}')
     except errors.DatasetError as e:
       sys.exit(f'error: {e}')
   mask_dir = mask_dir_of(args)

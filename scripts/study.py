@@ -8,7 +8,7 @@ test views at fixed training times, and writes points.csv, PNG plots and a Markd
     python -m scripts.study --only baselines   # mip-NeRF, RegNeRF, FreeNeRF on the DTU-like scene
 
 Every run trains for the same training time with its schedules on the clock (their length in
-steps from a short pilot run of its speed class: internal/study/run.py). Resumable: a finished
+steps from a short pilot run of its speed class: internal/experiments/study/run.py). Resumable: a finished
 run is skipped, an interrupted one resumes from its last timed evaluation, and nothing a run
 wrote is deleted. `--only` trains the
 runs of the named parts (comparisons) only; points.csv and the report always hold every finished
@@ -28,8 +28,8 @@ import os
 import subprocess
 import sys
 
-from internal.study import plan
-from internal.study import run as study_run
+from internal.experiments.study import plan
+from internal.experiments.study import run as study_run
 
 
 def make_parser():
@@ -62,8 +62,8 @@ def start_in_background(args, argv):
 
 
 def print_baselines(rows):
-  from internal.study import report_data
-  from internal.study import report_text
+  from internal.experiments.study import report_data
+  from internal.experiments.study import report_text
   runs = report_data.group_runs([report_data.parse_row(r) for r in rows])
   print('\n'.join(report_text.baselines_section(runs, report_data.infer_base(runs)[0])))
 

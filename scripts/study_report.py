@@ -15,7 +15,7 @@ import json
 import os
 import sys
 
-from internal.study import report_text
+from internal.experiments.study import report_text
 
 
 def make_parser():

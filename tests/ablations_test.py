@@ -5,10 +5,10 @@ import os
 import numpy as np
 import pytest
 
-from internal import configs
-from internal import experiment
-from internal.synthetic import scenes
-from internal.synthetic import writers
+from internal.config import configs
+from internal.data.synthetic import scenes
+from internal.data.synthetic import writers
+from internal.run import experiment
 from tests.helpers import tiny_runs
 
 

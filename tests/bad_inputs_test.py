@@ -20,9 +20,9 @@ import pytest
 import eval as eval_script
 import render
 import train
-from internal import run_lock
-from internal.synthetic import scenes
-from internal.synthetic import writers
+from internal.data.synthetic import scenes
+from internal.data.synthetic import writers
+from internal.run import run_lock
 from tests.helpers.script_runs import DEMO, ROOT, argv, fails
 
 

@@ -3,8 +3,8 @@ import types
 
 import numpy as np
 
-from internal import banner
-from internal import configs
+from internal.config import configs
+from internal.run import banner
 
 
 def test_banner_names_data_views_method_schedule_devices_and_output():

@@ -1,13 +1,13 @@
-"""Tests of internal/batching.py: flat ray datasets, seeded batch sampling and prefetching."""
+"""Tests of internal/data/batching.py: flat ray datasets, seeded batch sampling and prefetching."""
 import jax
 import numpy as np
 import pytest
 
-from internal import batching
-from internal import blender
-from internal import views as views_lib
-from internal.synthetic import scenes
-from internal.synthetic import writers
+from internal.data import batching
+from internal.data import blender
+from internal.data.synthetic import scenes
+from internal.data.synthetic import writers
+from internal.data import views as views_lib
 
 
 @pytest.fixture(scope='module')

@@ -1,4 +1,4 @@
-"""Tests of internal/blender.py (the Blender loader) on tiny generated scenes."""
+"""Tests of internal/data/blender.py (the Blender loader) on tiny generated scenes."""
 import dataclasses
 import json
 import os
@@ -8,14 +8,14 @@ import imageio.v3 as iio
 import numpy as np
 import pytest
 
-from internal import blender
-from internal import camera
-from internal import errors
-from internal import image_io
-from internal import views as views_lib
-from internal.synthetic import raycast
-from internal.synthetic import scenes
-from internal.synthetic import writers
+from internal.core import errors
+from internal.data import blender
+from internal.data import image_io
+from internal.data.synthetic import raycast
+from internal.data.synthetic import scenes
+from internal.data.synthetic import writers
+from internal.data import views as views_lib
+from internal.geometry import camera
 
 FEW_SHOT_IDS = [26, 86, 2, 55, 75, 93, 16, 73, 8]
 SCENE = scenes.get_scene('spheres')

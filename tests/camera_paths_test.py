@@ -2,9 +2,9 @@
 import numpy as np
 import pytest
 
-from internal import camera
-from internal import camera_paths
-from internal import render_config
+from internal.config import render_config
+from internal.geometry import camera_paths
+from internal.geometry import poses as poses_lib
 
 
 def axis_miss(c2w, point):
@@ -35,7 +35,7 @@ def forward_rig(rng, num=12):
   eyes = np.concatenate([rng.uniform(-1, 1, (num, 2)) * [0.6, 0.4], rng.normal(0, 0.05, (num, 1))],
                         axis=1)
   targets = eyes + np.array([0.0, 0.0, -10.0]) + rng.normal(0, 0.3, (num, 3))
-  return np.stack([camera.look_at(e, t, up=(0, 1, 0)) for e, t in zip(eyes, targets)])
+  return np.stack([poses_lib.look_at(e, t, up=(0, 1, 0)) for e, t in zip(eyes, targets)])
 
 
 def object_rig(rng, focus, num=15):
@@ -44,7 +44,7 @@ def object_rig(rng, focus, num=15):
   elevations = np.radians(rng.uniform(10, 45, num))
   directions = np.stack([np.cos(elevations) * np.cos(azimuths),
                          np.cos(elevations) * np.sin(azimuths), np.sin(elevations)], -1)
-  return np.stack([camera.look_at(focus + 3.0 * d, focus) for d in directions])
+  return np.stack([poses_lib.look_at(focus + 3.0 * d, focus) for d in directions])
 
 
 def test_path_angles_exclude_the_closing_frame_by_default():
@@ -98,8 +98,8 @@ def test_orbit_parameters_recover_the_rig():
 
 
 def test_average_pose_of_identical_cameras_is_that_camera():
-  pose = camera.look_at([1.0, 2.0, 3.0], [0.0, 0.5, 0.0])
-  np.testing.assert_allclose(camera.average_pose(np.stack([pose] * 3)), pose, atol=1e-12)
+  pose = poses_lib.look_at([1.0, 2.0, 3.0], [0.0, 0.5, 0.0])
+  np.testing.assert_allclose(poses_lib.average_pose(np.stack([pose] * 3)), pose, atol=1e-12)
 
 
 def test_spiral_looks_at_the_focus_and_stays_on_its_ellipse():
@@ -107,7 +107,7 @@ def test_spiral_looks_at_the_focus_and_stays_on_its_ellipse():
   rig = forward_rig(rng)
   near, far = 2.0, 20.0
   path = camera_paths.spiral_path(rig, near, far, 40, num_rotations=2)
-  centre = camera.average_pose(rig)
+  centre = poses_lib.average_pose(rig)
   depth = 1.0 / (0.25 / near + 0.75 / far)
   focus = centre[:3, 3] - depth * centre[:3, 2]
   np.testing.assert_allclose(axis_miss(path, focus), 0.0, atol=1e-9)
@@ -149,7 +149,7 @@ def test_closest_point_to_axes():
   focus = np.array([0.1, -0.2, 0.3])
   np.testing.assert_allclose(camera_paths.closest_point_to_axes(object_rig(rng, focus)), focus,
                              atol=1e-9)
-  parallel = np.stack([camera.look_at([x, 0.0, 0.0], [x, 0.0, -1.0], up=(0, 1, 0))
+  parallel = np.stack([poses_lib.look_at([x, 0.0, 0.0], [x, 0.0, -1.0], up=(0, 1, 0))
                        for x in range(3)])
   assert camera_paths.closest_point_to_axes(parallel) is None
 
@@ -187,7 +187,7 @@ def test_dtu_spiral_elevation_depth_and_closure():
 
 
 def test_dtu_spiral_default_radius_and_origin_fallback():
-  rig = np.stack([camera.look_at([x, 2.0, 0.5], [x, 0.0, 0.5]) for x in (-0.5, 0.0, 0.5)])
+  rig = np.stack([poses_lib.look_at([x, 2.0, 0.5], [x, 0.0, 0.5]) for x in (-0.5, 0.0, 0.5)])
   path = camera_paths.dtu_spiral_path(rig, 8)  # Parallel axes: looks at the origin.
   np.testing.assert_allclose(axis_miss(path, np.zeros(3)), 0.0, atol=1e-9)
   assert_rotations(path)

@@ -1,11 +1,13 @@
-"""Tests of internal/camera.py: pixel directions, rays, radii, projection and look-at poses."""
+"""Tests of internal/geometry/camera.py: pixel directions, rays, radii, projection and look-at poses."""
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from internal import camera
+from internal.geometry import camera
 
+
+from internal.geometry import poses as poses_lib
 # mip-NeRF's footprint: a pixel of side dx gets a disc of radius dx * 2 / sqrt(12).
 RADIUS_SCALE = 2.0 / np.sqrt(12.0)
 
@@ -124,7 +126,7 @@ def test_project_points_inverts_rays():
 
 def test_look_at_builds_an_opengl_camera():
   eye, target = np.array([1.0, -3.0, 2.0]), np.array([0.2, 0.1, -0.3])
-  c2w = camera.look_at(eye, target)
+  c2w = poses_lib.look_at(eye, target)
   rotation = c2w[:3, :3]
   np.testing.assert_allclose(rotation.T @ rotation, np.eye(3), atol=1e-12)
   assert np.linalg.det(rotation) == pytest.approx(1.0)
@@ -141,7 +143,7 @@ def test_look_at_builds_an_opengl_camera():
 
 def test_look_at_rejects_view_parallel_to_up():
   with pytest.raises(ValueError, match='parallel'):
-    camera.look_at([0.0, 0.0, 4.0], [0.0, 0.0, 0.0])
+    poses_lib.look_at([0.0, 0.0, 4.0], [0.0, 0.0, 0.0])
 
 
 def test_general_intrinsics_reduce_to_the_centred_camera():
@@ -182,13 +184,13 @@ def test_shift_origins_moves_along_the_ray_onto_the_plane():
 
 def test_average_pose_and_similarity_transforms():
   poses = np.stack([_random_pose(s) for s in range(6)])
-  average = camera.average_pose(poses)
+  average = poses_lib.average_pose(poses)
   np.testing.assert_allclose(average[:3, :3].T @ average[:3, :3], np.eye(3), atol=1e-12)
   assert np.linalg.det(average[:3, :3]) == pytest.approx(1.0)
   np.testing.assert_allclose(average[:3, 3], poses[:, :3, 3].mean(0))
   similarity = np.diag([2.0, 2.0, 2.0, 1.0]) @ np.linalg.inv(average)
-  moved = camera.transform_poses(similarity, poses)
-  np.testing.assert_allclose(camera.average_pose(moved), np.eye(4), atol=1e-12)
+  moved = poses_lib.transform_poses(similarity, poses)
+  np.testing.assert_allclose(poses_lib.average_pose(moved), np.eye(4), atol=1e-12)
   np.testing.assert_allclose(moved[:, :3, :3] @ [0.0, 0.0, 1.0], (
       np.linalg.inv(average)[:3, :3] @ poses[:, :3, 2].T).T, atol=1e-12)
   distances = np.linalg.norm(poses[0, :3, 3] - poses[1, :3, 3])
@@ -260,8 +262,8 @@ def test_neighbour_gaps_agree_between_numpy_and_jax():
 def _axis_poses():
   """Cameras [4, 4, 4]: looking down -z, down +x (its centre rays parallel to the z planes), up
   +z, and a generic pose."""
-  down_x = camera.look_at([1.0, 0.5, 0.2], [3.0, 0.5, 0.2])
-  up_z = camera.look_at([0.1, 0.2, -2.0], [0.1, 0.2, 1.0], up=(0.0, 1.0, 0.0))
+  down_x = poses_lib.look_at([1.0, 0.5, 0.2], [3.0, 0.5, 0.2])
+  up_z = poses_lib.look_at([0.1, 0.2, -2.0], [0.1, 0.2, 1.0], up=(0.0, 1.0, 0.0))
   return np.stack([np.eye(4), down_x, up_z, _random_pose(6)])
 
 

@@ -1,4 +1,4 @@
-"""Tests of internal/data_check.py and scripts/check_data.py on generated layouts, intact and
+"""Tests of internal/data/data_check.py and scripts/check_data.py on generated layouts, intact and
 damaged (a missing scan, calibration file or mask folder, a truncated poses_bounds.npy, a wrong
 image size, a missing transforms file)."""
 import os
@@ -8,10 +8,10 @@ import imageio.v3 as iio
 import numpy as np
 import pytest
 
-from internal import configs
-from internal import data_check
-from internal.synthetic import scenes
-from internal.synthetic import writers
+from internal.config import configs
+from internal.data import data_check
+from internal.data.synthetic import scenes
+from internal.data.synthetic import writers
 from scripts import check_data
 
 

@@ -13,10 +13,10 @@ import optax
 import pytest
 
 import train
-from internal import checkpoints
-from internal import errors
-from internal import train_clock
-from internal import train_utils
+from internal.core import errors
+from internal.run import checkpoints
+from internal.run import train_clock
+from internal.run import train_utils
 from tests.helpers import script_runs
 from tests.helpers.checkpoint_files import array_files, flip_a_bit
 

@@ -1,4 +1,4 @@
-"""One command-line style in scripts/, benchmarks/, tools/ and `python -m internal.synthetic`: every module
+"""One command-line style in scripts/, benchmarks/, tools/ and `python -m internal.data.synthetic`: every module
 with a `main` builds its parser in `make_parser()`, names itself `python -m MODULE`, spells its
 flags with underscores, gives each argument help text and shows its whole docstring in --help."""
 import argparse
@@ -11,7 +11,7 @@ import pytest
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 MODULES = [f'{folder}.{os.path.basename(path)[:-3]}' for folder in ('scripts', 'benchmarks', 'tools')
            for path in sorted(glob.glob(os.path.join(ROOT, folder, '*.py')))
-           if not path.endswith('__init__.py')] + ['internal.synthetic.__main__']
+           if not path.endswith('__init__.py')] + ['internal.data.synthetic.__main__']
 
 
 @pytest.mark.parametrize('name', MODULES)

@@ -1,4 +1,4 @@
-"""Tests of internal/colmap.py, internal/colmap_llff.py and scripts/colmap_to_llff.py on a
+"""Tests of internal/data/colmap.py, internal/data/colmap_llff.py and scripts/colmap_to_llff.py on a
 generated LLFF scene written as a COLMAP model from its true cameras and surface points.
 
 Bounds tolerance: image k's points are its hit pixels, so their depths z_(1) <= ... <= z_(n) are
@@ -13,11 +13,11 @@ import shutil
 import numpy as np
 import pytest
 
-from internal import colmap
-from internal import colmap_llff
-from internal import llff
-from internal.synthetic import scenes
-from internal.synthetic import writers
+from internal.data import colmap
+from internal.data import colmap_llff
+from internal.data import llff
+from internal.data.synthetic import scenes
+from internal.data.synthetic import writers
 from scripts import colmap_to_llff
 from tests.helpers import colmap_writer
 

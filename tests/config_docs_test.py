@@ -1,4 +1,4 @@
-"""Tests of internal/config_docs.py and scripts/config_docs.py: docs/configs.md is the generated
+"""Tests of internal/config/config_docs.py and scripts/config_docs.py: docs/configs.md is the generated
 reference, every field is in it, and the comment parsing reads meanings and sections."""
 import dataclasses
 import importlib.util
@@ -8,9 +8,9 @@ import sys
 
 import pytest
 
-from internal import config_docs
-from internal import configs
-from internal import experiment
+from internal.config import config_docs
+from internal.config import configs
+from internal.run import experiment
 from scripts import config_docs as script
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -101,7 +101,7 @@ def test_a_field_added_to_config_shows_up():
   @dataclasses.dataclass
   class Extended(configs.Config):
     new_setting: int = 3
-  Extended.__module__ = 'internal.configs'
+  Extended.__module__ = 'internal.config.configs'
   Extended.__name__ = 'Config'
   docs = config_docs.field_docs(Extended)
   assert docs[-1] == config_docs.FieldDoc('new_setting', 'int', '3', '', '(inherited)')

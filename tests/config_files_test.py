@@ -8,12 +8,12 @@ import re
 
 import pytest
 
-from internal import configs
-from internal import evaluation
-from internal import experiment
-from internal import gin_setup
-from internal import models
-from internal import saved_config
+from internal.config import configs
+from internal.config import gin_setup
+from internal.config import saved_config
+from internal.core import models
+from internal.run import evaluation
+from internal.run import experiment
 
 CONFIG_DIR = configs.CONFIG_DIR
 GIN_FILES = sorted(glob.glob(os.path.join(CONFIG_DIR, '*.gin')))

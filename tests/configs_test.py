@@ -1,11 +1,11 @@
-"""Tests of internal/configs.py: gin files and bindings, and the errors for bad configurations."""
+"""Tests of internal/config/configs.py: gin files and bindings, and the errors for bad configurations."""
 import gin
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from internal import configs
-from internal import models
+from internal.config import configs
+from internal.core import models
 
 
 @pytest.fixture(autouse=True)

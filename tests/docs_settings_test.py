@@ -9,8 +9,8 @@ import sys
 
 import pytest
 
-from internal import config_docs
-from internal import configs
+from internal.config import config_docs
+from internal.config import configs
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 DOCS = ('troubleshooting.md', 'data.md')

@@ -1,4 +1,4 @@
-"""Both DTU trees (RegNeRF's and the released FreeNeRF configs', internal/dtu.py LAYOUTS) through
+"""Both DTU trees (RegNeRF's and the released FreeNeRF configs', internal/data/dtu.py LAYOUTS) through
 everything that takes a DTU root: the generated writer, the loader, scripts.check_data and
 scripts.reproduce, from each folder a user may pass; a tree of neither kind is one error line."""
 import os
@@ -6,9 +6,10 @@ import os
 import numpy as np
 import pytest
 
-from internal import dtu
-from internal.synthetic import scenes
-from internal.synthetic import writers
+from internal.data import dtu
+from internal.data import dtu_layout
+from internal.data.synthetic import scenes
+from internal.data.synthetic import writers
 from scripts import check_data
 from scripts import reproduce
 
@@ -49,7 +50,7 @@ def test_an_unknown_layout_is_refused(tmp_path):
 def test_both_trees_load_the_same_views(trees):
   loaded = []
   for name, root in trees.items():
-    layout = dtu.find_layout(root)
+    layout = dtu_layout.find_layout(root)
     loaded.append(dtu.load_dtu(layout.data_dir, 'test', 40, factor=4, mask_dir=layout.mask_dir))
   release, regnerf = loaded
   np.testing.assert_array_equal(release.images, regnerf.images)
@@ -66,12 +67,12 @@ def test_check_data_passes_on_every_root_of_both_trees(trees, capsys, name, give
   out = capsys.readouterr().out
   assert code == 0, out
   layout_lines = [line for line in out.splitlines() if line.startswith('layout: ')]
-  assert layout_lines == [f'layout: {dtu.layout_at(trees[name], name).describe()}']
-  scans = dtu.LAYOUTS[name].scans
-  calibration = os.path.relpath(dtu.layout_at(trees[name], name).calibration_dir, trees[name])
+  assert layout_lines == [f'layout: {dtu_layout.layout_at(trees[name], name).describe()}']
+  scans = dtu_layout.LAYOUTS[name].scans
+  calibration = os.path.relpath(dtu_layout.layout_at(trees[name], name).calibration_dir, trees[name])
   assert f'{calibration}/: 49 of 49 projection matrices' in out
   assert f'{scans}/: 2 of 2 scans' in out
-  assert f'{dtu.LAYOUTS[name].masks}/: test-view masks of 2 scans' in out
+  assert f'{dtu_layout.LAYOUTS[name].masks}/: test-view masks of 2 scans' in out
   assert '[ok] DTU object metrics (masked): 2 of 2 scans' in out
 
 
@@ -94,7 +95,7 @@ def _plan_args(data_dir, *extra):
 @pytest.mark.slow
 @pytest.mark.parametrize('name, given', [(n, g) for n, folders in GIVEN.items() for g in folders])
 def test_reproduce_binds_the_trees_folders(trees, name, given):
-  layout = dtu.layout_at(trees[name], name)
+  layout = dtu_layout.layout_at(trees[name], name)
   runs = reproduce.plan(_plan_args(os.path.join(trees[name], given)))
   assert [r.name for r in runs] == ['scan8_3_freenerf', 'scan40_3_freenerf']
   assert f'Config.data_dir = "{layout.data_dir}"' in runs[1].train_cmd

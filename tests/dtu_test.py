@@ -1,4 +1,4 @@
-"""Tests of internal/dtu.py (and its camera helpers) on tiny generated DTU-layout scans."""
+"""Tests of internal/data/dtu.py (and its camera helpers) on tiny generated DTU-layout scans."""
 import os
 import shutil
 
@@ -6,14 +6,16 @@ import imageio.v3 as iio
 import numpy as np
 import pytest
 
-from internal import camera
-from internal import dtu
-from internal import errors
-from internal import image_io
-from internal import views as views_lib
-from internal.synthetic import raycast
-from internal.synthetic import scenes
-from internal.synthetic import writers
+from internal.core import errors
+from internal.data import dtu
+from internal.data import dtu_layout
+from internal.data import image_io
+from internal.data.synthetic import raycast
+from internal.data.synthetic import scenes
+from internal.data.synthetic import writers
+from internal.data import views as views_lib
+from internal.geometry import camera
+from internal.geometry import poses as poses_lib
 
 SCENE = scenes.get_scene('table')
 TRAIN_IDS = [25, 22, 28, 40, 44, 48, 0, 8, 13]
@@ -59,7 +61,7 @@ def test_splits_file_holds_the_pixelnerf_protocol():
 def test_decomposition_recovers_k_r_t(seed, scale):
   k, rotation, t = _random_camera(seed)
   projection = scale * k @ np.concatenate([rotation, t[:, None]], axis=1)
-  k2, rotation2, t2 = camera.decompose_projection(projection)
+  k2, rotation2, t2 = poses_lib.decompose_projection(projection)
   np.testing.assert_allclose(k2, k, rtol=1e-9, atol=1e-9)
   np.testing.assert_allclose(rotation2, rotation, atol=1e-12)
   np.testing.assert_allclose(t2, t, rtol=1e-9)
@@ -68,7 +70,7 @@ def test_decomposition_recovers_k_r_t(seed, scale):
 
 def test_rq_decomposition_factors():
   m = np.random.default_rng(3).normal(size=(3, 3))
-  upper, orthogonal = camera.rq_decomposition(m)
+  upper, orthogonal = poses_lib.rq_decomposition(m)
   np.testing.assert_allclose(upper @ orthogonal, m, atol=1e-12)
   np.testing.assert_allclose(np.tril(upper, -1), 0.0, atol=1e-15)
   assert np.all(np.diag(upper) > 0)
@@ -77,14 +79,14 @@ def test_rq_decomposition_factors():
 
 def test_projection_matrix_round_trips_an_opengl_pose():
   k, _, _ = _random_camera(4)
-  c2w = camera.look_at([1.0, -3.0, 2.0], [0.1, 0.2, -0.3])
-  k2, rotation, t = camera.decompose_projection(camera.projection_matrix(k, c2w))
+  c2w = poses_lib.look_at([1.0, -3.0, 2.0], [0.1, 0.2, -0.3])
+  k2, rotation, t = poses_lib.decompose_projection(poses_lib.projection_matrix(k, c2w))
   np.testing.assert_allclose(k2, k, rtol=1e-9)
-  np.testing.assert_allclose(camera.c2w_from_extrinsics(rotation, t), c2w, atol=1e-9)
+  np.testing.assert_allclose(poses_lib.c2w_from_extrinsics(rotation, t), c2w, atol=1e-9)
   # P maps a world point to the pixel camera.project_points finds (centred K).
   k = camera.intrinsics(40.0, 30, 50)
   point = np.array([0.3, -0.2, 0.1, 1.0])
-  uvw = camera.projection_matrix(k, c2w) @ point
+  uvw = poses_lib.projection_matrix(k, c2w) @ point
   xy, _ = camera.project_points(point[:3], c2w, 30, 50, 40.0)
   np.testing.assert_allclose(uvw[:2] / uvw[2], xy, atol=1e-9)
 
@@ -114,9 +116,9 @@ def _tree(root, *scan_folders):
     ('release', 'Rectified/images', 'Rectified/images')])
 def test_find_layout_from_each_folder_a_user_may_pass(tmp_path, name, scans, given):
   root = _tree(str(tmp_path), f'{scans}/scan8', f'{scans}/scan21')
-  layout = dtu.find_layout(os.path.join(root, given))
+  layout = dtu_layout.find_layout(os.path.join(root, given))
   masks = {'regnerf': 'idrmasks', 'release': 'Rectified/mask'}[name]
-  assert layout == dtu.Layout(name, root, os.path.join(root, scans),
+  assert layout == dtu_layout.Layout(name, root, os.path.join(root, scans),
                               os.path.join(os.path.dirname(os.path.join(root, scans)),
                                            'Calibration', 'cal18'),
                               os.path.join(root, masks))
@@ -129,7 +131,7 @@ def test_find_layout_from_each_folder_a_user_may_pass(tmp_path, name, scans, giv
 def test_find_layout_takes_a_relative_path(tmp_path, monkeypatch):
   _tree(str(tmp_path), 'data/Rectified/images/scan8')
   monkeypatch.chdir(tmp_path)
-  layout = dtu.find_layout('data/Rectified')
+  layout = dtu_layout.find_layout('data/Rectified')
   assert (layout.name, layout.root) == ('release', str(tmp_path / 'data'))
 
 
@@ -137,12 +139,12 @@ def test_a_tree_without_scan_folders_names_the_folders_looked_in(tmp_path):
   root = _tree(str(tmp_path), 'Rectified/scans_here_not', 'Calibration/cal18')
   open(os.path.join(root, 'Rectified', 'scan8'), 'w').close()  # A file, not a scan folder.
   with pytest.raises(errors.DatasetError) as raised:
-    dtu.find_layout(root)
+    dtu_layout.find_layout(root)
   message = str(raised.value)
   assert '\n' not in message and 'no DTU scan folders (scanN/)' in message
   assert f"{root}/Rectified/images, {root}/Rectified;" in message
   # A plan made where the data is not (scripts.reproduce --status) gets the default tree.
-  assert dtu.find_layout(root, 'regnerf') == dtu.layout_at(root, 'regnerf')
+  assert dtu_layout.find_layout(root, 'regnerf') == dtu_layout.layout_at(root, 'regnerf')
 
 
 @pytest.mark.parametrize('num_views', [3, 9])
@@ -176,7 +178,7 @@ def test_poses_are_recentred_and_scaled(root):
   positions = everything.c2w[:, :3, 3].astype(np.float64)
   assert np.abs(positions).max() == pytest.approx(1.0, rel=1e-6)
   np.testing.assert_allclose(positions.mean(axis=0), 0.0, atol=1e-6)
-  np.testing.assert_allclose(camera.average_pose(everything.c2w), np.eye(4), atol=1e-6)
+  np.testing.assert_allclose(poses_lib.average_pose(everything.c2w), np.eye(4), atol=1e-6)
   transform = everything.transform
   np.testing.assert_allclose(files_c2w[:, :3, 3] @ transform[:3, :3].T + transform[:3, 3],
                              positions, atol=1e-6)

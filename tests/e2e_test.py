@@ -9,10 +9,10 @@ import time
 import numpy as np
 import pytest
 
-from internal import blender
-from internal import logging_utils
-from internal.synthetic import scenes
-from internal.synthetic import writers
+from internal.data import blender
+from internal.data.synthetic import scenes
+from internal.data.synthetic import writers
+from internal.run import logging_utils
 
 pytestmark = pytest.mark.slow
 

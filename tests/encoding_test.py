@@ -1,10 +1,10 @@
-"""Tests of internal/encoding.py: PE and IPE against float64 formulas and Monte Carlo, layouts."""
+"""Tests of internal/core/encoding.py: PE and IPE against float64 formulas and Monte Carlo, layouts."""
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from internal import encoding
+from internal.core import encoding
 from tests.helpers import float64_reference as ref
 
 _pos_enc = jax.jit(encoding.pos_enc, static_argnums=(1, 2, 3, 4))

@@ -7,10 +7,10 @@ import types
 import numpy as np
 import pytest
 
-from internal import configs
-from internal import errors
-from internal import evaluation
-from internal import experiment
+from internal.config import configs
+from internal.core import errors
+from internal.run import evaluation
+from internal.run import experiment
 from tests.helpers import lpips_fixture
 from tests.helpers import script_runs
 

@@ -6,7 +6,7 @@ surface by more than 0.1 (far - near); the threshold is written out here, not im
 import numpy as np
 import pytest
 
-from internal import evaluation
+from internal.run import evaluation
 
 NEAR, FAR = 2.0, 6.0
 MARGIN = 0.1 * (FAR - NEAR)  # 0.4 scene units

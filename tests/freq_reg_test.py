@@ -1,4 +1,4 @@
-"""Tests of internal/freq_reg.py: every step of small schedules against a float64 reference."""
+"""Tests of internal/core/freq_reg.py: every step of small schedules against a float64 reference."""
 import functools
 
 import jax
@@ -6,10 +6,10 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from internal import configs
-from internal import encoding
-from internal import freq_reg
-from internal import models
+from internal.config import configs
+from internal.core import encoding
+from internal.core import freq_reg
+from internal.core import models
 from tests.helpers import float64_reference as ref
 
 T = 30  # a small schedule, checked at every step 0 .. T + 3

@@ -1,4 +1,4 @@
-"""Tests of internal/gin_setup.py and internal/gin_registry.py: paper configs load without gin's
+"""Tests of internal/config/gin_setup.py: paper configs load without gin's
 false 'Path not found' lines, an include of a missing file is still a one-line error, and every
 module with configurables is registered before parsing."""
 import glob
@@ -10,9 +10,8 @@ import sys
 
 import pytest
 
-from internal import configs
-from internal import gin_registry
-from internal import gin_setup
+from internal.config import configs
+from internal.config import gin_setup
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
@@ -38,7 +37,7 @@ def test_without_the_filter_gin_logs_the_lookups(caplog):
   try:
     caplog.set_level(logging.DEBUG)
     import gin
-    gin_registry.register_all()
+    gin_setup.register_all()
     gin.clear_config()
     gin.parse_config_files_and_bindings(
         [os.path.join(configs.CONFIG_DIR, 'dtu_3_freenerf.gin')], [], skip_unknown=False)
@@ -100,7 +99,7 @@ def test_include_cycle_terminates(tmp_path):
 def test_train_script_prints_no_lookup_errors_and_one_line_for_a_missing_include(tmp_path):
   bad = tmp_path / 'bad.gin'
   bad.write_text("include 'dtu.gin'\ninclude 'nope.gin'\n")
-  code = ('import sys\nfrom internal import cli, experiment\nwith cli.reported():\n'
+  code = ('import sys\nfrom internal.run import cli, experiment\nwith cli.reported():\n'
           '  experiment.parse_flags("x", sys.argv[1:], require_checkpoint_dir=False)\n'
           'print("loaded")')
   data = ['--gin_bindings', "Config.data_dir = 'data/dtu/Rectified'", 'Config.dtu_scan = 8']
@@ -122,19 +121,19 @@ def test_registry_lists_every_module_with_configurables():
     with open(path) as f:
       if registers.search(f.read()):
         found.add(os.path.relpath(path, ROOT)[:-3].replace(os.sep, '.'))
-  assert found == set(gin_registry.CONFIGURABLE_MODULES) | {'internal.configs'}
+  assert found == set(gin_setup.CONFIGURABLE_MODULES) | {'internal.config.configs'}
 
 
 @pytest.mark.slow
 def test_configs_imports_no_model_module_until_it_parses():
-  code = ('import sys\nfrom internal import configs\n'
-          'print(sorted(set(sys.modules) & {"internal.models", "internal.nerf_model", '
-          '"internal.render_config", "jax", "flax"}))\n'
+  code = ('import sys\nfrom internal.config import configs\n'
+          'print(sorted(set(sys.modules) & {"internal.core.models", "internal.core.nerf_model", '
+          '"internal.config.render_config", "jax", "flax"}))\n'
           'configs.load_config([], ["MipNerfModel.num_samples = 3", "RenderConfig.fps = 5"])\n'
-          'print(sorted(set(sys.modules) & {"internal.models", "internal.nerf_model", '
-          '"internal.render_config"}))')
+          'print(sorted(set(sys.modules) & {"internal.core.models", "internal.core.nerf_model", '
+          '"internal.config.render_config"}))')
   result = subprocess.run([sys.executable, '-c', code], cwd=ROOT, capture_output=True, text=True,
                           timeout=120)
   assert result.returncode == 0, result.stderr
   assert result.stdout.splitlines() == [
-      '[]', "['internal.models', 'internal.nerf_model', 'internal.render_config']"]
+      '[]', "['internal.core.models', 'internal.core.nerf_model', 'internal.config.render_config']"]

@@ -14,9 +14,9 @@ import pytest
 
 from benchmarks import gpu_tier
 from benchmarks import paper_costs
-from internal import training
-from internal.study import plan
-from internal.study import run as study_run
+from internal.experiments.study import plan
+from internal.experiments.study import run as study_run
+from internal.run import training
 
 # Three paper configs whose steps differ (paper_costs.plan: three signatures).
 CONFIGS = ['dtu_3_freenerf', 'dtu_3_regnerf', 'llff_3_freenerf']

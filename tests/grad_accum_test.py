@@ -6,11 +6,11 @@ import numpy as np
 import pytest
 
 from benchmarks.common import random_batch
-from internal import configs
-from internal import freq_reg
-from internal import losses
-from internal import models
-from internal import train_utils
+from internal.config import configs
+from internal.core import freq_reg
+from internal.core import losses
+from internal.core import models
+from internal.run import train_utils
 
 
 

@@ -7,7 +7,7 @@ from tests/helpers/reference_ssim.py, which never calls scikit-image or internal
 import numpy as np
 import pytest
 
-from internal import image_metrics
+from internal.core import image_metrics
 from tests.helpers import reference_ssim
 
 C1 = (0.01 * 1.0)**2  # (K1 L)^2 = 1e-4, data range L = 1

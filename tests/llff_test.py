@@ -1,4 +1,4 @@
-"""Tests of internal/llff.py and the NDC camera functions on tiny generated LLFF-layout scenes."""
+"""Tests of internal/data/llff.py and the NDC camera functions on tiny generated LLFF-layout scenes."""
 import os
 import shutil
 
@@ -6,14 +6,15 @@ import imageio.v3 as iio
 import numpy as np
 import pytest
 
-from internal import batching
-from internal import camera
-from internal import errors
-from internal import llff
-from internal import views as views_lib
-from internal.synthetic import raycast
-from internal.synthetic import scenes
-from internal.synthetic import writers
+from internal.core import errors
+from internal.data import batching
+from internal.data import llff
+from internal.data.synthetic import raycast
+from internal.data.synthetic import scenes
+from internal.data.synthetic import writers
+from internal.data import views as views_lib
+from internal.geometry import camera
+from internal.geometry import poses as poses_lib
 
 # mip-NeRF's footprint: a pixel of side dx gets a disc of radius dx * 2 / sqrt(12).
 RADIUS_SCALE = 2.0 / np.sqrt(12.0)
@@ -149,7 +150,7 @@ def test_normalization_scales_the_nearest_bound_and_recentres(scene_dir):
   bounds = np.concatenate([v.bounds for v in views])
   assert bounds.min() == pytest.approx(1 / 0.75, rel=1e-6)
   c2w = np.concatenate([v.c2w for v in views])
-  np.testing.assert_allclose(camera.average_pose(c2w), np.eye(4), atol=1e-6)
+  np.testing.assert_allclose(poses_lib.average_pose(c2w), np.eye(4), atol=1e-6)
   assert views[0].focal == pytest.approx(camera.focal_from_fov(SCENE.rig.camera_angle_x, 64) / 4)
   assert (views[0].near, views[0].far, views[0].ray_kind) == (0.0, 1.0, 'ndc')
 

@@ -12,10 +12,10 @@ import imageio.v3 as iio
 import numpy as np
 import pytest
 
-from internal import blender
-from internal import dtu
-from internal import llff
-from internal import views as views_lib
+from internal.data import blender
+from internal.data import dtu
+from internal.data import llff
+from internal.data import views as views_lib
 
 RADIUS_SCALE = 2.0 / np.sqrt(12.0)  # mip-NeRF: a pixel of side dx has a disc of radius dx * this
 

@@ -1,10 +1,10 @@
-"""Tests of internal/losses.py against numpy references."""
+"""Tests of internal/core/losses.py against numpy references."""
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from internal import losses
+from internal.core import losses
 from tests.helpers import float64_reference as ref
 
 _occ_loss = jax.jit(losses.occlusion_loss, static_argnums=(2, 3, 4))

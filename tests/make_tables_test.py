@@ -1,4 +1,4 @@
-"""internal/tables.py and scripts/make_tables.py: golden Markdown from real eval outputs, DTU scene
+"""internal/experiments/tables.py and scripts/make_tables.py: golden Markdown from real eval outputs, DTU scene
 bookkeeping."""
 import csv
 import json
@@ -7,7 +7,7 @@ import shutil
 
 import pytest
 
-from internal import tables
+from internal.experiments import tables
 from scripts import make_tables
 
 FIXTURES = os.path.join(os.path.dirname(os.path.abspath(__file__)), 'fixtures', 'tables')

@@ -1,10 +1,10 @@
-"""Tests of internal/math_utils.py against float64 / exact rational references."""
+"""Tests of internal/core/math_utils.py against float64 / exact rational references."""
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from internal import math_utils
+from internal.core import math_utils
 from tests.helpers import float64_reference as ref
 
 _reduce = jax.jit(math_utils.reduce_angle)

@@ -6,10 +6,10 @@ import re
 import jax
 import pytest
 
-from internal import configs
-from internal import experiment
-from internal import models
-from internal import train_utils
+from internal.config import configs
+from internal.core import models
+from internal.run import experiment
+from internal.run import train_utils
 from benchmarks.common import random_batch
 
 

@@ -1,4 +1,4 @@
-"""Tests of internal/models.py: a tiny mip-NeRF against a float64 numpy forward pass, masks as
+"""Tests of internal/core/models.py: a tiny mip-NeRF against a float64 numpy forward pass, masks as
 arrays (no retracing), the skip concat, colour padding, normals vs finite differences, bf16."""
 import jax
 import jax.extend
@@ -6,8 +6,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from internal import models
-from internal.rays import Rays
+from internal.core import models
+from internal.geometry.rays import Rays
 from tests.helpers import float64_reference as ref
 
 NUM_RAYS, NUM_SAMPLES = 8, 16
@@ -301,8 +301,8 @@ def test_remat_gives_the_same_outputs_and_gradients():
   """Rematerialization changes memory and time, never the math or the parameter tree."""
   import jax
   import numpy as np
-  from internal import models as models_lib
-  from internal.rays import Rays
+  from internal.core import models as models_lib
+  from internal.geometry.rays import Rays
   mlp = models_lib.MLP(net_depth=3, net_width=16, skip_layer=2, net_width_condition=8)
   plain = models_lib.MipNerfModel(num_samples=8, mlp=mlp)
   remat = models_lib.MipNerfModel(num_samples=8, mlp=mlp, remat=True)

@@ -1,21 +1,21 @@
-"""Tests of internal/nerf_model.py (plain NeRF), NeRF's learning-rate schedule and centre crop."""
+"""Tests of internal/core/nerf_model.py (plain NeRF), NeRF's learning-rate schedule and centre crop."""
 import gin
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from internal import batching
-from internal import checkpoints
-from internal import configs
-from internal import encoding
-from internal import models
-from internal import nerf_model
-from internal import schedules
-from internal import train_clock
-from internal import train_utils
-from internal.synthetic import scenes
-from internal.synthetic import writers
+from internal.config import configs
+from internal.core import encoding
+from internal.core import models
+from internal.core import nerf_model
+from internal.core import schedules
+from internal.data import batching
+from internal.data.synthetic import scenes
+from internal.data.synthetic import writers
+from internal.run import checkpoints
+from internal.run import train_clock
+from internal.run import train_utils
 from tests.helpers import float64_reference as ref
 from tests.helpers import tiny_runs
 from tests.helpers import train_states

@@ -11,7 +11,7 @@ import pytest
 
 from benchmarks import common
 from benchmarks import paper_costs
-from internal import models
+from internal.core import models
 
 
 def test_finds_every_paper_config():

@@ -6,7 +6,7 @@ import sys
 import numpy as np
 import pytest
 
-from internal import parallel
+from internal.core import parallel
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
@@ -78,8 +78,8 @@ def script(name, scene, run_dir, *extra):
 
 @pytest.mark.slow
 def test_train_and_eval_scripts_on_four_devices(tmp_path):
-  from internal.synthetic import scenes
-  from internal.synthetic import writers
+  from internal.data.synthetic import scenes
+  from internal.data.synthetic import writers
   scene = str(tmp_path / 'scene')
   writers.write_scene(scenes.get_scene('spheres'), scene, 16, num_train=100, num_val=1, num_test=2)
   run_dir = str(tmp_path / 'run')

@@ -6,7 +6,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from internal import models
+from internal.core import models
 
 pytestmark = pytest.mark.slow
 

@@ -5,11 +5,11 @@ import os
 import pytest
 
 import eval as eval_script
-from internal import configs
-from internal import errors
-from internal import training
-from internal.synthetic import scenes
-from internal.synthetic import writers
+from internal.config import configs
+from internal.core import errors
+from internal.data.synthetic import scenes
+from internal.data.synthetic import writers
+from internal.run import training
 
 pytestmark = pytest.mark.slow
 

@@ -1,4 +1,4 @@
-"""Tests of internal/photos.py and scripts/process_photos.py.
+"""Tests of internal/data/photos.py and scripts/process_photos.py.
 
 Quick: the matcher choice, the checks that need no COLMAP (folder, photo count, corrupt or
 mixed-size photos, outputs of an earlier run, pycolmap missing), the split rule, moving
@@ -17,12 +17,12 @@ import imageio.v3 as iio
 import numpy as np
 import pytest
 
-from internal import colmap
-from internal import errors
-from internal import llff
-from internal import photos
-from internal.synthetic import scenes
-from internal.synthetic import writers
+from internal.core import errors
+from internal.data import colmap
+from internal.data import llff
+from internal.data import photos
+from internal.data.synthetic import scenes
+from internal.data.synthetic import writers
 from scripts import process_photos
 from tests.helpers import script_runs
 from tests.helpers import tiny_runs

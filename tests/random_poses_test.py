@@ -1,4 +1,4 @@
-"""Tests of internal/random_poses.py: pose pools per dataset and P x P patch rays of valid cameras."""
+"""Tests of internal/geometry/random_poses.py: pose pools per dataset and P x P patch rays of valid cameras."""
 import dataclasses
 import functools
 
@@ -6,10 +6,11 @@ import jax
 import numpy as np
 import pytest
 
-from internal import camera
-from internal import camera_paths
-from internal import random_poses
-from internal import views as views_lib
+from internal.data import views as views_lib
+from internal.geometry import camera
+from internal.geometry import camera_paths
+from internal.geometry import poses as poses_lib
+from internal.geometry import random_poses
 from tests.helpers import tiny_views
 
 P = 8
@@ -114,14 +115,14 @@ def _rig(focus=(0.0, 0.0, -1.2)):
   cap = np.array([[np.sin(a) * np.cos(b), np.sin(b), np.cos(a) * np.cos(b)]
                   for a in angles for b in angles])
   eyes = cap - cap.mean(axis=0)
-  return np.stack([camera.look_at(e, focus, up=(0.0, 1.0, 0.0)) for e in eyes])
+  return np.stack([poses_lib.look_at(e, focus, up=(0.0, 1.0, 0.0)) for e in eyes])
 
 
 def test_dtu_poses_fill_the_rigs_box_and_look_near_its_focus_point():
   rig = _rig()
   views = _rig_views(rig)
   pool = random_poses.pose_pool('dtu', views, 4000, seed=0).astype(np.float64)
-  average = camera.average_pose(rig)
+  average = poses_lib.average_pose(rig)
   half_widths = np.abs(rig[:, :3, 3]).max(0)
   local = (pool[:, :3, 3] - average[:3, 3]) @ average[:3, :3]
   assert np.all(np.abs(local) <= half_widths + 1e-6)
@@ -149,7 +150,7 @@ def test_dtu_poses_come_from_the_rig_not_from_the_loaded_views():
 
 
 def test_dtu_poses_refuse_cameras_that_all_look_one_way():
-  rig = np.stack([camera.look_at([x, 0.0, 0.0], [x, 0.0, -1.0], up=(0.0, 1.0, 0.0))
+  rig = np.stack([poses_lib.look_at([x, 0.0, 0.0], [x, 0.0, -1.0], up=(0.0, 1.0, 0.0))
                   for x in (-1.0, 0.0, 1.0)])
   with pytest.raises(ValueError, match='look the same way'):
     random_poses.pose_pool('dtu', _rig_views(rig), 5)
@@ -159,7 +160,7 @@ def test_llff_poses_within_the_spread_looking_at_the_focus():
   views = tiny_views.for_dataset('llff')
   pool = random_poses.pose_pool('llff', views, 300, seed=0).astype(np.float64)
   c2w = views.c2w.astype(np.float64)
-  centre = camera.average_pose(c2w)
+  centre = poses_lib.average_pose(c2w)
   local = (c2w[:, :3, 3] - centre[:3, 3]) @ centre[:3, :3]
   spread = np.abs(local).max(0)
   pool_local = (pool[:, :3, 3] - centre[:3, 3]) @ centre[:3, :3]

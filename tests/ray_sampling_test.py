@@ -1,10 +1,10 @@
-"""Tests of internal/ray_sampling.py: cone tracing vs Monte Carlo and closed forms, sampling."""
+"""Tests of internal/core/ray_sampling.py: cone tracing vs Monte Carlo and closed forms, sampling."""
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from internal import ray_sampling
+from internal.core import ray_sampling
 from tests.helpers import float64_reference as ref
 
 _frustum = jax.jit(ray_sampling.conical_frustum_to_gaussian)

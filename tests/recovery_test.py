@@ -11,8 +11,8 @@ import pytest
 import eval as eval_script
 import render
 import train
-from internal import checkpoints
-from internal import train_clock
+from internal.run import checkpoints
+from internal.run import train_clock
 from tests.helpers.checkpoint_files import array_files, flip_a_bit
 from tests.helpers.script_runs import argv, fails
 

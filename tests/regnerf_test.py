@@ -6,15 +6,15 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from internal import configs
-from internal import losses
-from internal import models
-from internal import random_poses
-from internal import train_utils
-from internal import views as views_lib
-from internal.rays import Rays
-from internal.synthetic import scenes
-from internal.synthetic import writers
+from internal.config import configs
+from internal.core import losses
+from internal.core import models
+from internal.data.synthetic import scenes
+from internal.data.synthetic import writers
+from internal.data import views as views_lib
+from internal.geometry import random_poses
+from internal.geometry.rays import Rays
+from internal.run import train_utils
 from tests.helpers import tiny_runs
 from tests.helpers import tiny_views
 from tests.helpers import train_states

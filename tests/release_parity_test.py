@@ -6,8 +6,8 @@ import re
 
 import pytest
 
-from internal import configs
-from internal import models
+from internal.config import configs
+from internal.core import models
 from scripts import release_parity
 
 DOC = os.path.join(os.path.dirname(configs.CONFIG_DIR), 'docs', 'release_differences.md')

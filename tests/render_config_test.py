@@ -1,5 +1,5 @@
 """Every RenderConfig field reaches what it sets: the camera path builders
-(internal/camera_paths.py) and render.py's train views and frame writer; gin bindings set it."""
+(internal/geometry/camera_paths.py) and render.py's train views and frame writer; gin bindings set it."""
 import dataclasses
 import types
 
@@ -7,12 +7,12 @@ import numpy as np
 import pytest
 
 import render
-from internal import camera
-from internal import camera_paths
-from internal import configs
-from internal import render_config
-from internal.synthetic import scenes
-from internal.synthetic import writers
+from internal.config import configs
+from internal.config import render_config
+from internal.data.synthetic import scenes
+from internal.data.synthetic import writers
+from internal.geometry import camera_paths
+from internal.geometry import poses as poses_lib
 
 DEFAULT = render_config.RenderConfig(num_frames=8)
 # The fields the tests below set (a new field needs a test that shows it takes effect).
@@ -34,7 +34,7 @@ def forward_rig():
   eyes = np.concatenate([rng.uniform(-1, 1, (12, 2)) * [0.6, 0.4], rng.normal(0, 0.05, (12, 1))],
                         axis=1)
   targets = eyes + np.array([0.0, 0.0, -10.0]) + rng.normal(0, 0.3, (12, 3))
-  return np.stack([camera.look_at(e, t, up=(0, 1, 0)) for e, t in zip(eyes, targets)])
+  return np.stack([poses_lib.look_at(e, t, up=(0, 1, 0)) for e, t in zip(eyes, targets)])
 
 
 # Config.dataset_loader -> (train cameras, near, far).

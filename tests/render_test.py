@@ -10,15 +10,15 @@ import numpy as np
 import pytest
 
 import render
-from internal import camera
-from internal import camera_paths
-from internal import dtu
-from internal import llff
-from internal import render_config
-from internal import video
-from internal import views as views_lib
-from internal.synthetic import scenes
-from internal.synthetic import writers
+from internal.config import render_config
+from internal.data import dtu
+from internal.data import llff
+from internal.data.synthetic import scenes
+from internal.data.synthetic import writers
+from internal.data import views as views_lib
+from internal.geometry import camera_paths
+from internal.geometry import poses as poses_lib
+from internal.run import video
 
 # ffmpeg is started (fork + exec) from a process that runs JAX's threads: harmless here.
 pytestmark = pytest.mark.filterwarnings('ignore:os.fork:RuntimeWarning')
@@ -167,7 +167,7 @@ def test_llff_spiral_uses_the_scene_bounds_not_ndc(tmp_path):
   views = llff.load_llff(str(tmp_path), 'train', factor=2)
   assert (views.near, views.far) == (0.0, 1.0)  # NDC rays: the path needs views.bounds.
   poses, _ = path_rays(views, 'llff')
-  centre = camera.average_pose(views.c2w)
+  centre = poses_lib.average_pose(views.c2w)
   near, far = float(views.bounds.min()), float(views.bounds.max())
   focus = centre[:3, 3] - camera_paths.focus_depth(near, far) * centre[:3, 2]
   np.testing.assert_allclose(axis_miss(poses, focus), 0.0, atol=1e-5)

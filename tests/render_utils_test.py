@@ -1,11 +1,11 @@
-"""Whole images in chunks (internal/render_utils.render_image): every pixel once, in order, the
+"""Whole images in chunks (internal/run/render_utils.render_image): every pixel once, in order, the
 padded tail dropped, and one device-to-host transfer per image."""
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from internal import render_utils
-from internal.rays import Rays
+from internal.geometry.rays import Rays
+from internal.run import render_utils
 
 
 def _rays(height, width):
@@ -46,8 +46,8 @@ class _Device:
 
 def _tiny_render_fn():
   """(render_fn, params) of a small mip-NeRF, the render function evaluation and render.py use."""
-  from internal import configs
-  from internal import models
+  from internal.config import configs
+  from internal.core import models
   config = configs.load_config([], ['Config.render_chunk_size = None'])
   model = models.MipNerfModel(num_samples=8, mlp=models.MLP(net_depth=2, net_width=16,
                                                             net_width_condition=8))
@@ -72,7 +72,7 @@ def test_fitting_chunk_is_the_largest_power_of_two_in_the_memory_share():
 def test_chunk_size_is_the_setting_or_the_default_where_no_limit_is_reported():
   """A set Config.render_chunk_size wins, and a device without a memory limit (the CPU) gets
   DEFAULT_CHUNK: in both cases nothing is compiled (render_fn None would fail)."""
-  from internal import configs
+  from internal.config import configs
   set_config = configs.load_config([], ['Config.render_chunk_size = 512'])
   assert render_utils.chunk_size(set_config, None, None, 0, None, [_Device(1 << 40)]) == 512
   auto = configs.load_config([], [])

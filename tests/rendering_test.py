@@ -1,10 +1,10 @@
-"""Tests of internal/rendering.py against a float64 loop implementation of the quadrature."""
+"""Tests of internal/core/rendering.py against a float64 loop implementation of the quadrature."""
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from internal import rendering
+from internal.core import rendering
 from tests.helpers import float64_reference as ref
 
 _alpha_weights = jax.jit(rendering.compute_alpha_weights)

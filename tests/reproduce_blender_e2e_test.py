@@ -6,9 +6,9 @@ import shutil
 
 import pytest
 
-from internal import run_status
-from internal.synthetic import scenes
-from internal.synthetic import writers
+from internal.data.synthetic import scenes
+from internal.data.synthetic import writers
+from internal.experiments import run_status
 from tests.helpers.reproduce_runs import reproduce_main
 
 pytestmark = pytest.mark.slow

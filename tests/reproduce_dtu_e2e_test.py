@@ -5,8 +5,8 @@ import os
 
 import pytest
 
-from internal.synthetic import scenes
-from internal.synthetic import writers
+from internal.data.synthetic import scenes
+from internal.data.synthetic import writers
 from tests.helpers.reproduce_runs import reproduce_main
 
 pytestmark = pytest.mark.slow

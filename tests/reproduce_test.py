@@ -1,4 +1,4 @@
-"""Tests of scripts/reproduce.py and internal/run_status.py without training: the plan and its
+"""Tests of scripts/reproduce.py and internal/experiments/run_status.py without training: the plan and its
 bindings, dry runs, the status of run folders, and the scheduler on stand-in commands."""
 import json
 import os
@@ -8,8 +8,8 @@ import threading
 
 import pytest
 
-from internal import logging_utils
-from internal import run_status
+from internal.experiments import run_status
+from internal.run import logging_utils
 from scripts import reproduce
 
 
@@ -278,7 +278,7 @@ def test_sigterm_stops_the_runner_and_its_train_process(tmp_path):
   import signal
   import subprocess
   import time
-  from internal.synthetic import scenes, writers
+  from internal.data.synthetic import scenes, writers
   data, out = str(tmp_path / 'dtu'), str(tmp_path / 'out')
   writers.write_scene(scenes.get_scene('table'), data, 32, fmt='dtu', scan=8)
   runner = subprocess.Popen(

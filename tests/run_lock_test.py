@@ -8,8 +8,8 @@ import sys
 
 import pytest
 
-from internal import errors
-from internal import run_lock
+from internal.core import errors
+from internal.run import run_lock
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
@@ -40,7 +40,7 @@ def test_check_free_writes_nothing(tmp_path):
 def test_the_lock_of_a_killed_process_is_taken_over(tmp_path):
   folder = str(tmp_path / 'run')
   holder = subprocess.Popen(
-      [sys.executable, '-c', 'import sys, time; from internal import run_lock; '
+      [sys.executable, '-c', 'import sys, time; from internal.run import run_lock; '
        f'run_lock.RunLock({folder!r}).acquire(); print("held", flush=True); time.sleep(60)'],
       cwd=ROOT, stdout=subprocess.PIPE, text=True)
   assert holder.stdout.readline().strip() == 'held'

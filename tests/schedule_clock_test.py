@@ -7,16 +7,16 @@ import jax
 import numpy as np
 import pytest
 
-from internal import configs
-from internal import errors
-from internal import experiment
-from internal import freq_reg
-from internal import schedules
-from internal import train_clock
-from internal import train_utils
-from internal.rays import Batch, Rays
-from internal.synthetic import scenes
-from internal.synthetic import writers
+from internal.config import configs
+from internal.core import errors
+from internal.core import freq_reg
+from internal.core import schedules
+from internal.data.synthetic import scenes
+from internal.data.synthetic import writers
+from internal.geometry.rays import Batch, Rays
+from internal.run import experiment
+from internal.run import train_clock
+from internal.run import train_utils
 from tests.helpers import tiny_runs
 
 

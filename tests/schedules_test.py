@@ -1,10 +1,10 @@
-"""Tests of internal/schedules.py against a float64 formula."""
+"""Tests of internal/core/schedules.py against a float64 formula."""
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from internal import schedules
+from internal.core import schedules
 from tests.helpers import float64_reference as ref
 
 PAPER = dict(lr_init=2e-3, lr_final=2e-5, max_steps=44000, lr_delay_steps=512, lr_delay_mult=0.01)

@@ -7,7 +7,7 @@ import pytest
 import eval as eval_script
 import render
 import train
-from internal import experiment
+from internal.run import experiment
 
 SCRIPTS = [train, eval_script, render]
 

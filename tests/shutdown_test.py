@@ -14,9 +14,9 @@ import time
 
 import pytest
 
-from internal import logging_utils
-from internal import run_lock
-from internal import train_clock
+from internal.run import logging_utils
+from internal.run import run_lock
+from internal.run import train_clock
 from tests.helpers.script_runs import ROOT, argv
 
 pytestmark = pytest.mark.slow

@@ -4,8 +4,8 @@ import types
 import numpy as np
 import pytest
 
-from internal import errors
-from internal import skip_guard
+from internal.core import errors
+from internal.run import skip_guard
 
 
 def fake(consecutive):

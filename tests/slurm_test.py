@@ -13,10 +13,10 @@ import time
 
 import pytest
 
-from internal import run_status
-from internal import slurm
-from internal.synthetic import scenes
-from internal.synthetic import writers
+from internal.data.synthetic import scenes
+from internal.data.synthetic import writers
+from internal.experiments import run_status
+from internal.experiments import slurm
 from scripts import reproduce
 from tests.helpers.reproduce_runs import reproduce_main
 

@@ -1,4 +1,4 @@
-"""Tests of internal/slurm.py without a cluster: time limits, the array spec, the sbatch script
+"""Tests of internal/experiments/slurm.py without a cluster: time limits, the array spec, the sbatch script
 (run by bash), job ids, squeue's lines, which runs go into a submission and how the status reads
 Slurm's queue; scripts.reproduce --slurm --dry_run and its errors. tests/slurm_test.py runs the
 same on a real Slurm."""
@@ -9,9 +9,9 @@ import sys
 
 import pytest
 
-from internal import errors
-from internal import run_status
-from internal import slurm
+from internal.core import errors
+from internal.experiments import run_status
+from internal.experiments import slurm
 from scripts import reproduce
 
 

@@ -10,12 +10,12 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from internal import encoding
-from internal import freq_reg
-from internal import losses
-from internal import ray_sampling
-from internal import rendering
-from internal import schedules
+from internal.core import encoding
+from internal.core import freq_reg
+from internal.core import losses
+from internal.core import ray_sampling
+from internal.core import rendering
+from internal.core import schedules
 from tests.helpers import float64_reference as ref
 
 RESULTS = {}  # (case, measure) -> (worst error, tolerance)

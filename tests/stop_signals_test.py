@@ -4,8 +4,8 @@ import signal
 
 import pytest
 
-from internal import errors
-from internal import stop_signals
+from internal.core import errors
+from internal.run import stop_signals
 
 
 def test_before_defer_a_signal_interrupts_at_once():

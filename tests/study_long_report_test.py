@@ -1,13 +1,13 @@
-"""The long tier's report (internal/study/report_long.py) on rows written in code."""
+"""The long tier's report (internal/experiments/study/report_long.py) on rows written in code."""
 import csv
 import os
 
 import numpy as np
 import pytest
 
-from internal.study import report_data
-from internal.study import report_long
-from internal.study import run as study_run
+from internal.experiments.study import report_data
+from internal.experiments.study import report_long
+from internal.experiments.study import run as study_run
 
 
 def _rows(name, method, seed, psnrs, parts='long', occ_reg_range='', **settings):

@@ -1,4 +1,4 @@
-"""The study's long tier (internal/study/plan.py): its runs' settings, and the resolution scaling
+"""The study's long tier (internal/experiments/study/plan.py): its runs' settings, and the resolution scaling
 of RegNeRF's depth smoothness weights checked on the closed-form depth of a tilted plane."""
 import dataclasses
 
@@ -6,9 +6,9 @@ import gin
 import numpy as np
 import pytest
 
-from internal import configs
-from internal import losses
-from internal.study import plan
+from internal.config import configs
+from internal.core import losses
+from internal.experiments.study import plan
 
 FOLDERS = {kind: f'/data/{kind}' for kind in plan.SCENE_KINDS}
 

@@ -1,4 +1,4 @@
-"""The study report (internal/study/report_*, scripts/study_report.py): hand-computed tables,
+"""The study report (internal/experiments/study/report_*, scripts/study_report.py): hand-computed tables,
 sentences and Pareto fronts of a synthetic CSV."""
 import csv
 import json
@@ -6,8 +6,8 @@ import json
 import matplotlib.image
 import pytest
 
-from internal.study import report_data
-from internal.study import report_text
+from internal.experiments.study import report_data
+from internal.experiments.study import report_text
 from scripts import study_report
 
 COLUMNS = ('run', 'seed', 'parts', 'scene_kind', 'num_views', 'method', 'num_samples',

@@ -1,4 +1,4 @@
-"""The accuracy-vs-time study (internal/study, scripts/study.py) in quick mode: trains, scores at
+"""The accuracy-vs-time study (internal/experiments/study, scripts/study.py) in quick mode: trains, scores at
 fixed training times, writes points.csv and the report, and skips finished runs when started
 again."""
 import csv
@@ -9,9 +9,9 @@ import os
 import numpy as np
 import pytest
 
-from internal.study import plan
-from internal.study import report_data
-from internal.study import run as study_run
+from internal.experiments.study import plan
+from internal.experiments.study import report_data
+from internal.experiments.study import run as study_run
 from scripts import study as study_script
 
 

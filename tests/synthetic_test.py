@@ -1,4 +1,4 @@
-"""Tests of internal/synthetic: analytic primitives, the ray caster, effect flags and writers."""
+"""Tests of internal/data/synthetic: analytic primitives, the ray caster, effect flags and writers."""
 import dataclasses
 import json
 import os
@@ -7,11 +7,13 @@ import imageio.v3 as iio
 import numpy as np
 import pytest
 
-from internal import camera
-from internal.synthetic import __main__ as cli
-from internal.synthetic import raycast
-from internal.synthetic import scenes
-from internal.synthetic import writers
+from internal.data.synthetic import __main__ as cli
+from internal.data.synthetic import raycast
+from internal.data.synthetic import rigs
+from internal.data.synthetic import scenes
+from internal.data.synthetic import writers
+from internal.geometry import camera
+from internal.geometry import poses as poses_lib
 
 
 def _rays(origin, direction):
@@ -26,7 +28,7 @@ def _front_camera(distance=4.0):
 
 
 def _scene(objects, **effects):
-  return scenes.Scene('test', tuple(objects), scenes.Effects(**effects), scenes.HemisphereRig())
+  return scenes.Scene('test', tuple(objects), scenes.Effects(**effects), rigs.HemisphereRig())
 
 
 # Analytic primitives.
@@ -135,10 +137,10 @@ def test_table_flag_must_match_the_table():
   plane = scenes.Plane((0.0, 0.0, -1.0), (0.0, 0.0, 1.0))
   with pytest.raises(ValueError, match='table'):
     scenes.Scene('x', (scenes.Sphere((0, 0, 0), 1.0),), scenes.Effects(table_plane=True),
-                 scenes.HemisphereRig())
+                 rigs.HemisphereRig())
   with pytest.raises(ValueError, match='table'):
     scenes.Scene('x', (scenes.Sphere((0, 0, 0), 1.0),), scenes.Effects(),
-                 scenes.HemisphereRig(), table=plane)
+                 rigs.HemisphereRig(), table=plane)
 
 
 def _count_calls(monkeypatch, name):
@@ -203,7 +205,7 @@ def test_spheres_scene_fits_the_blender_protocol():
 
 
 def test_rig_poses_are_deterministic_and_look_at_the_target():
-  rig = scenes.HemisphereRig()
+  rig = rigs.HemisphereRig()
   poses = rig.random_poses(20, seed=[0, 0])
   np.testing.assert_array_equal(poses, rig.random_poses(20, seed=[0, 0]))
   assert not np.allclose(poses, rig.random_poses(20, seed=[0, 1]))
@@ -262,7 +264,7 @@ def test_blender_writer_rejects_unsuitable_scenes(tmp_path):
     writers.write_scene(scenes.get_scene('forward'), str(tmp_path), 8)
   with pytest.raises(ValueError, match='unknown format'):
     writers.write_scene(scenes.get_scene('spheres'), str(tmp_path), 8, fmt='colmap')
-  tight = dataclasses.replace(scenes.get_scene('spheres'), rig=scenes.HemisphereRig(far=3.0))
+  tight = dataclasses.replace(scenes.get_scene('spheres'), rig=rigs.HemisphereRig(far=3.0))
   with pytest.raises(ValueError, match='rig bounds'):
     writers.write_scene(tight, str(tmp_path), 8, num_train=1, num_val=1, num_test=1)
 
@@ -314,9 +316,9 @@ def test_dtu_writer_layout(dtu_written):
     assert np.any((depth > 0) & (mask[..., 0] == 0))  # ... and so is the table, not in the mask
     projection = np.loadtxt(os.path.join(out, 'Calibration', 'cal18', f'pos_{i:03d}.txt'))
     assert projection.shape == (3, 4)
-    k, rotation, t = camera.decompose_projection(projection)
+    k, rotation, t = poses_lib.decompose_projection(projection)
     np.testing.assert_allclose(k, intrinsics, rtol=1e-12, atol=1e-12)
-    np.testing.assert_allclose(camera.c2w_from_extrinsics(rotation, t), poses[view_id],
+    np.testing.assert_allclose(poses_lib.c2w_from_extrinsics(rotation, t), poses[view_id],
                                atol=1e-12)
   with open(os.path.join(out, 'synthetic.json')) as f:
     meta = json.load(f)

@@ -5,9 +5,9 @@ import os
 import numpy as np
 import pytest
 
-from internal import errors
-from internal import logging_utils
-from internal import train_clock
+from internal.core import errors
+from internal.run import logging_utils
+from internal.run import train_clock
 from tests.helpers import tiny_runs
 
 
@@ -90,7 +90,7 @@ def test_a_corrupt_clock_file_names_itself(tmp_path):
 
 @pytest.mark.slow
 def test_training_writes_a_record_per_checkpoint_and_a_resume_keeps_counting(tmp_path):
-  from internal.synthetic import scenes, writers
+  from internal.data.synthetic import scenes, writers
   data = str(tmp_path / 'data')
   writers.write_scene(scenes.get_scene('spheres'), data, 16, num_train=100, num_val=1,
                       num_test=2)

@@ -1,4 +1,4 @@
-"""Tests of internal/train_utils.py: the train step learns, clips gradients in the release's order,
+"""Tests of internal/run/train_utils.py: the train step learns, clips gradients in the release's order,
 survives NaN gradients (or reproduces the release's poisoning), and uses the schedule at step 1."""
 import dataclasses
 
@@ -8,10 +8,10 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from internal import configs
-from internal import models
-from internal import train_utils
-from internal.rays import Batch
+from internal.config import configs
+from internal.core import models
+from internal.geometry.rays import Batch
+from internal.run import train_utils
 from tests.helpers import float64_reference as ref
 from tests.helpers import train_states
 

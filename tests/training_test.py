@@ -1,4 +1,4 @@
-"""Tests of internal/training.py: a run's checkpointer, logger and progress bar close however the
+"""Tests of internal/run/training.py: a run's checkpointer, logger and progress bar close however the
 run ends (finished, failed mid-run, stopped by a signal), and the loop's small pieces."""
 import contextlib
 import json
@@ -10,13 +10,13 @@ import sys
 import pytest
 import tqdm
 
-from internal import checkpoints
-from internal import configs
-from internal import errors
-from internal import logging_utils
-from internal import parallel
-from internal import stop_signals
-from internal import training
+from internal.config import configs
+from internal.core import errors
+from internal.core import parallel
+from internal.run import checkpoints
+from internal.run import logging_utils
+from internal.run import stop_signals
+from internal.run import training
 from tests.helpers import script_runs
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))

@@ -6,10 +6,10 @@ from typing import Optional, Tuple
 
 import pytest
 
-from internal import configs
-from internal import experiment
-from internal import models
-from internal import validation
+from internal.config import configs
+from internal.config import validation
+from internal.core import models
+from internal.run import experiment
 
 GIN_FILES = sorted(glob.glob(os.path.join(configs.CONFIG_DIR, '*.gin')))
 PLACES = ["Config.data_dir = 'data/x'", "Config.checkpoint_dir = 'runs/x'"]

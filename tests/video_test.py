@@ -6,8 +6,8 @@ import imageio.v3 as iio
 import numpy as np
 import pytest
 
-from internal import images
-from internal import video
+from internal.data import image_io
+from internal.run import video
 
 # ffmpeg is started (fork + exec) from a process that runs JAX's threads: harmless here.
 pytestmark = pytest.mark.filterwarnings('ignore:os.fork:RuntimeWarning')
@@ -23,7 +23,7 @@ def frame(h, w, depth, acc=1.0, seed=0):
 
 
 def test_conversions():
-  np.testing.assert_array_equal(images.to_uint8(np.array([-1.0, 0.0, 0.5, 1.0, 2.0, np.nan])),
+  np.testing.assert_array_equal(image_io.to_uint8(np.array([-1.0, 0.0, 0.5, 1.0, 2.0, np.nan])),
                                 [0, 0, 128, 255, 255, 0])
   np.testing.assert_allclose(video.colorize(np.array([0.0, 1.0, -5.0, 5.0]), 0.0, 1.0),
                              video.SUNSET[[0, -1, 0, -1]])

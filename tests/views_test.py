@@ -1,10 +1,10 @@
-"""Tests of internal/views.py: the Views container, split ids, camera models and new views."""
+"""Tests of internal/data/views.py: the Views container, split ids, camera models and new views."""
 import numpy as np
 import pytest
 
-from internal import camera
-from internal import errors
-from internal import views as views_lib
+from internal.core import errors
+from internal.data import views as views_lib
+from internal.geometry import camera
 
 
 def _views(n=3, h=6, w=8, **fields):

@@ -6,8 +6,8 @@ import struct
 
 import numpy as np
 
-from internal import colmap
-from internal import llff
+from internal.data import colmap
+from internal.data import llff
 
 # COLMAP's camera axes (x right, y down, z forward) from OpenGL's (x right, y up, z back).
 OPENGL_TO_OPENCV = np.diag([1.0, -1.0, -1.0, 1.0])

@@ -15,11 +15,11 @@ import jax
 import numpy as np
 
 from benchmarks.common import random_batch
-from internal import checkpoints
-from internal import configs
-from internal import models
-from internal import parallel
-from internal import train_utils
+from internal.config import configs
+from internal.core import models
+from internal.core import parallel
+from internal.run import checkpoints
+from internal.run import train_utils
 
 NUM_STEPS = 4
 BINDINGS = ['Config.max_steps = 100', 'Config.lr_delay_steps = 0', 'Config.seed = 3']

@@ -107,7 +107,7 @@ def ipe(mean, var, min_deg, max_deg, append_identity=True, layout='sin_then_cos'
 
 
 # ---------------------------------------------------------------------------------------------
-# Frequency masks, from the paper's rule and the released stepping (internal/freq_reg.py's doc).
+# Frequency masks, from the paper's rule and the released stepping (internal/core/freq_reg.py's doc).
 
 
 def paper_mask(step, end_step, ids):

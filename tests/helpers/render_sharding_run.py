@@ -12,12 +12,12 @@ import jax
 import numpy as np
 
 from benchmarks.common import random_batch
-from internal import configs
-from internal import models
-from internal import parallel
-from internal import train_clock
-from internal import train_utils
-from internal import training
+from internal.config import configs
+from internal.core import models
+from internal.core import parallel
+from internal.run import train_clock
+from internal.run import train_utils
+from internal.run import training
 
 
 def main():

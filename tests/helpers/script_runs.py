@@ -5,8 +5,8 @@ import os
 
 import pytest
 
-from internal.synthetic import scenes
-from internal.synthetic import writers
+from internal.data.synthetic import scenes
+from internal.data.synthetic import writers
 
 ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 DEMO = os.path.join(ROOT, 'configs', 'demo.gin')

@@ -4,9 +4,9 @@ import os
 
 import numpy as np
 
-from internal import configs
-from internal import logging_utils
-from internal import training
+from internal.config import configs
+from internal.run import logging_utils
+from internal.run import training
 
 TINY = ['Config.max_steps = 6', 'Config.batch_size = 32', 'Config.print_every = 1',
         'Config.checkpoint_every = 6', 'Config.visualize_every = 0', 'Config.compute_lpips = False',

@@ -3,8 +3,8 @@ jit, and comparison of pytrees."""
 import jax
 import numpy as np
 
-from internal import train_utils
-from internal.rays import Batch, Rays
+from internal.geometry.rays import Batch, Rays
+from internal.run import train_utils
 
 NUM_RAYS = 256
 
