@@ -1,14 +1,32 @@
-"""How train.py, eval.py and render.py end on a failure: one line on stderr, a non-zero status.
+"""The one command-line helper of every command (train.py, eval.py, render.py, scripts/,
+benchmarks/, tools/): its parser, and how it ends on a failure (one line on stderr, a non-zero
+status).
+
+`parser(prog, doc)` is the parser every command starts from (the module's whole docstring in
+--help, flags spelled with underscores); `fail(message)` exits with one `error: ...` line.
 
 The library raises typed errors (internal/core/errors.py) with one-line messages; `reported` turns
 them (and OS errors such as a full disk) into `error: ...` and exit status 1, and a stop by
 SIGTERM / SIGINT into its line and status 128 + signal number.
 """
+import argparse
 import contextlib
 import signal
 import sys
 
 from internal.core import errors
+
+
+def parser(prog, doc):
+  """The ArgumentParser of a command: `prog` as the user types it ('train.py', 'python -m
+  scripts.NAME'), `doc` (the module's docstring) shown whole in --help."""
+  return argparse.ArgumentParser(prog=prog, description=doc,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+
+
+def fail(message):
+  """Ends a command with one `error: MESSAGE` line on stderr and exit status 1."""
+  raise SystemExit(f'error: {message}')
 
 
 def _os_error_line(error):
