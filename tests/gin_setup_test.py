@@ -136,4 +136,4 @@ def test_configs_imports_no_model_module_until_it_parses():
                           timeout=120)
   assert result.returncode == 0, result.stderr
   assert result.stdout.splitlines() == [
-      '[]', "['internal.core.models', 'internal.core.nerf_model', 'internal.config.render_config']"]
+      '[]', "['internal.config.render_config', 'internal.core.models', 'internal.core.nerf_model']"]
