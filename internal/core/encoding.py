@@ -3,9 +3,9 @@
 Two layouts of the frequency features are supported, because FreeNeRF's released codebases differ:
   - 'sin_then_cos' (mip-NeRF / RegNeRF JAX): [sin of all bands (3L), cos of all bands (3L)];
   - 'by_band' (NeRF PyTorch): [sin band 0 (3), cos band 0 (3), sin band 1 (3), ...].
-With `append_identity` the raw input (3 dims) is concatenated in front.
-`band_ids` tells, for every output dimension, which frequency band it carries (-1 for the raw input),
-which is what the frequency-regularization mask needs to know about a layout.
+With `append_identity` the raw input (3 dims) is concatenated in front. `band_ids` tells, for every
+output dimension, which frequency band it carries (-1 for the raw input), which is what the
+frequency-regularization mask needs to know about a layout.
 """
 import numpy as np
 import jax.numpy as jnp

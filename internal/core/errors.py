@@ -1,7 +1,7 @@
 """The library's typed errors: each carries one line that names the file or setting and the fix.
 
-Library code raises these; only the scripts (train.py, eval.py, render.py, through `internal.run.cli`)
-turn them into an `error: ...` line and an exit status.
+Library code raises these; only the scripts (train.py, eval.py, render.py, through
+`internal.run.cli`) turn them into an `error: ...` line and an exit status.
 """
 import errno
 

@@ -91,8 +91,8 @@ def image_metrics_for_view(pred_rgb, target_rgb, mask=None, lpips_fn=None, ssim_
   Args:
     pred_rgb, target_rgb: [H, W, 3] in [0, 1].
     mask: [H, W] bool object mask, or None.
-    lpips_fn: `(image, target) -> float` (e.g. internal.core.lpips.make_lpips_fn()), or None to leave
-      'lpips' and 'average' as None.
+    lpips_fn: `(image, target) -> float` (e.g. internal.core.lpips.make_lpips_fn()), or None to
+      leave 'lpips' and 'average' as None.
     ssim_window: 'uniform' or 'gaussian' (see `ssim`).
 
   Returns:

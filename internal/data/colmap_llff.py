@@ -1,7 +1,7 @@
 """A COLMAP sparse model -> LLFF's poses_bounds.npy, as LLFF's imgs2poses.py computes it.
 
-Per registered image, in sorted name order (the order `internal.data.llff` pairs rows with the sorted
-image files):
+Per registered image, in sorted name order (the order `internal.data.llff` pairs rows with the
+sorted image files):
   - the camera-to-world pose c2w = [R^T | -R^T t] of COLMAP's world-to-camera (R, t), its columns
     reordered from COLMAP's camera axes (right, down, forward) to LLFF's [down, right, back]:
     [c2w_1, c2w_0, -c2w_2, position], then the column [h, w, focal] (focal = the camera's first

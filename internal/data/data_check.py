@@ -5,9 +5,9 @@ paper's tables can run on it.
 missing or broken, and per table (dataset x views, plus DTU's object metrics) the scenes it can
 run on. It looks at exactly what the loaders and the paper configs use:
   DTU      the tree `dtu_layout.find_layout` finds (RegNeRF's or the release's; its root,
-           Rectified/ or Rectified/images/ may be passed): scanN/ light-3 images of the split's train and test
-           ids, the 49 Calibration/cal18/pos_{i:03d}.txt (all of them set the re-centring), the
-           object masks of the test ids (eval only), image sides divisible by 4;
+           Rectified/ or Rectified/images/ may be passed): scanN/ light-3 images of the split's
+           train and test ids, the 49 Calibration/cal18/pos_{i:03d}.txt (all of them set the
+           re-centring), the object masks of the test ids (eval only), image sides divisible by 4;
   LLFF     root/{scene}/poses_bounds.npy ([N, 17]) and images_8/ with N images of about
            hwf / 8 pixels (the loader allows 1 pixel), enough non-test images for 9 views;
   Blender  root/{scene}/transforms_{train,test}.json, the images of the 8 few-shot train ids and
@@ -166,7 +166,8 @@ def _dtu_scan(root, rect, scan, mask_dir, factor, calibration_ok):
 
 
 def check_dtu(root, scenes=None, mask_dir=None, factor=PAPER_FACTORS['dtu']):
-  """Report of the DTU tree at `root` (`dtu_layout.find_layout`; masks from `mask_dir` or the layout's).
+  """Report of the DTU tree at `root` (`dtu_layout.find_layout`; masks from `mask_dir` or the
+  layout's).
 
   Raises DatasetError when `root` holds neither layout's scans folder."""
   layout = dtu_layout.find_layout(root)

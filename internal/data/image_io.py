@@ -1,8 +1,8 @@
 """Image files: what the Blender, DTU and LLFF loaders share (images, depth maps, the files a
 scene needs), image downsampling, and float images as the 8-bit pixels that files store.
 
-Depth maps (`{frame}_depth.npy` beside an image, e.g. from `internal.data.synthetic`) are z-depth along
-the optical axis with 0 where there is no depth (background). Downsampling averages the valid
+Depth maps (`{frame}_depth.npy` beside an image, e.g. from `internal.data.synthetic`) are z-depth
+along the optical axis with 0 where there is no depth (background). Downsampling averages the valid
 (> 0) depths of each block; a block without any valid depth stays 0. Every problem with a file
 raises `DatasetError` with one line that names the file and the fix.
 """

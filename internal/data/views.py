@@ -1,11 +1,11 @@
 """The loaded views of one split (`Views`), which views a split holds, and their rays.
 
-Loaders only load: `internal.data.blender`, `internal.data.dtu` and `internal.data.llff` read images, cameras and
-bounds into `Views`, picking train and test ids with the helpers here (configs/splits.json holds
-the few-shot selections) and checking the cameras they read. Rays come from the shared camera
-model through `image_rays(views, i)`, the single entry point of training, evaluation and rendering
-(`camera_model` picks the model of `Views.ray_kind`); RegNeRF's patches of unseen poses use the
-same model (`camera_model(views)`).
+Loaders only load: `internal.data.blender`, `internal.data.dtu` and `internal.data.llff` read
+images, cameras and bounds into `Views`, picking train and test ids with the helpers here
+(configs/splits.json holds the few-shot selections) and checking the cameras they read. Rays come
+from the shared camera model through `image_rays(views, i)`, the single entry point of training,
+evaluation and rendering (`camera_model` picks the model of `Views.ray_kind`); RegNeRF's patches of
+unseen poses use the same model (`camera_model(views)`).
 
 In `Views` a depth is the ray parameter t of the surface along the rays of `image_rays` (the
 z-depth for rays that start at the camera; the DTU and LLFF loaders convert).

@@ -1,4 +1,5 @@
-"""Writes a procedural scene to disk: `python -m internal.data.synthetic --out DIR --scene NAME --res N`.
+"""Writes a procedural scene to disk:
+`python -m internal.data.synthetic --out DIR --scene NAME --res N`.
 
 `--format blender` (default), `dtu` (with `--scene table`) or `llff` (with `--scene forward`).
 Prints one line per written split (Blender), scan (DTU) or image folder (LLFF).

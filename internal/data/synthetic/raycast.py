@@ -1,8 +1,8 @@
 """Vectorized numpy ray casting of procedural scenes: all rays of an image at once.
 
 Depth convention: `depth` is the ray parameter t of the nearest hit, in units of the given
-directions. Camera rays from `internal.geometry.camera.rays_from_camera` have camera-space z = -1, so for
-them t is the z-depth (distance along the optical axis). Depth maps hold 0 where a ray hits
+directions. Camera rays from `internal.geometry.camera.rays_from_camera` have camera-space z = -1,
+so for them t is the z-depth (distance along the optical axis). Depth maps hold 0 where a ray hits
 nothing; the analytic `hit_distance` returns inf there instead.
 
 Only the effects a scene declares (`scenes.Effects`) are computed: no specular term, shadow rays,

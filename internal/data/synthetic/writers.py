@@ -13,8 +13,9 @@ Blender layout (what `internal.data.blender.load_blender` reads):
   synthetic.json                     how the scene was made (scene, resolution, seed, conventions)
 
 DTU layout (what `internal.data.dtu.load_dtu` reads with data_dir = OUT/Rectified; `write_dtu`),
-RegNeRF's tree; with layout='release' the released FreeNeRF configs' (`dtu_layout.LAYOUTS`): the scans
-in Rectified/images/, the cameras in Rectified/Calibration/cal18/, the masks in Rectified/mask/:
+RegNeRF's tree; with layout='release' the released FreeNeRF configs' (`dtu_layout.LAYOUTS`): the
+scans in Rectified/images/, the cameras in Rectified/Calibration/cal18/, the masks in
+Rectified/mask/:
   Rectified/scan{N}/rect_{i:03d}_3_r5000.png   8-bit RGB, i = view id + 1 (`_r7000` from i = 50)
   Rectified/scan{N}/rect_{i:03d}_depth.npy     float32 z-depth, 0 where the background is seen
   Calibration/cal18/pos_{i:03d}.txt            P = K [R | t] as 3 rows of 4 numbers (OpenCV axes,
@@ -213,7 +214,8 @@ def write_dtu(scene, out_dir, res, seed=0, scan=8, num_views=dtu.NUM_VIEWS, heig
              dtu.calibration_path(tree.data_dir, view_id))
     _write_dtu_view(scene, c2w, intrinsics, h, w, transform, paths)
   _write_metadata(scene, out_dir, res, seed, 'dtu', height=h, scan=scan, layout=layout,
-                  data_dir=dtu_layout.LAYOUTS[layout].scans, mask_dir=dtu_layout.LAYOUTS[layout].masks)
+                  data_dir=dtu_layout.LAYOUTS[layout].scans,
+                  mask_dir=dtu_layout.LAYOUTS[layout].masks)
   return [SplitSummary(f'scan{scan}', num_views, scan_dir)]
 
 

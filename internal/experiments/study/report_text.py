@@ -2,7 +2,8 @@
 sentences) and headlines.json (the sentences and their numbers), from a points CSV.
 
 A section whose part has no rows is skipped with one line. The figures come from
-internal/experiments/study/report_plots.py, the runs each section shows from internal/experiments/study/report_data.py.
+internal/experiments/study/report_plots.py, the runs each section shows from
+internal/experiments/study/report_data.py.
 """
 import json
 import os
@@ -259,7 +260,8 @@ def seed_headline(spreads):
 def headlines(runs, base):
   """The generated sentences and their numbers: {name: {'sentence': ..., numbers...}}."""
   out = {}
-  for name, (key, value, base_value, views, numbers) in report_compare.knob_comparisons(runs, base).items():
+  comparisons = report_compare.knob_comparisons(runs, base)
+  for name, (key, value, base_value, views, numbers) in comparisons.items():
     out[name] = dict(sentence=knob_sentence(key, value, base_value, views, numbers), key=key,
                      value=value, base_value=base_value, num_views=views, **numbers)
   seeds = seed_headline(report_compare.seed_spreads(runs, base))
