@@ -22,14 +22,14 @@ def add_flags(parser):
                       help="evaluate even when the run's config.gin names other data")
 
 
+@cli.main
 def main(argv=None):
   """The script: one `error: ...` line and exit status 1 on a bad setting, folder or result."""
-  with cli.reported():
-    args, config = experiment.parse_flags(__doc__, argv, add_flags)
-    summary = evaluate(config, force=args.force)
-    print(json.dumps(summary, indent=2))
-    folder = os.path.join(config.checkpoint_dir, f"eval_step_{summary['step']}")
-    print(f"wrote {folder} (renders, metrics.json, metrics.csv); test PSNR {summary['psnr']:.2f}")
+  args, config = experiment.parse_flags(__doc__, argv, add_flags, prog='eval.py')
+  summary = evaluate(config, force=args.force)
+  print(json.dumps(summary, indent=2))
+  folder = os.path.join(config.checkpoint_dir, f"eval_step_{summary['step']}")
+  print(f"wrote {folder} (renders, metrics.json, metrics.csv); test PSNR {summary['psnr']:.2f}")
 
 
 if __name__ == '__main__':

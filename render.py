@@ -171,16 +171,12 @@ def compare(args, rc, suffix):
   return rates
 
 
+@cli.main
 def main(argv=None):
   """The script (returns the frame rate): one `error: ...` line and exit status 1 on bad flags,
   settings, folders or encoding."""
-  with cli.reported():
-    return _main(argv)
-
-
-def _main(argv):
-  args, config = experiment.parse_flags(__doc__, argv, add_flags,
-                                        require_checkpoint_dir=False, require_data=False)
+  args, config = experiment.parse_flags(__doc__, argv, add_flags, require_checkpoint_dir=False,
+                                        require_data=False, prog='render.py')
   with experiment.matmul_precision(config):
     return _render(args, config)
 

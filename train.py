@@ -28,17 +28,16 @@ def add_flags(parser):
                       help='print the paper configs (file, dataset, views, method, steps) and exit')
 
 
+@cli.main
 def main(argv=None):
   """The script: one `error: ...` line and exit status 1 on bad settings, data or writes;
   128 + the signal number after a SIGTERM / SIGINT (with its checkpoint written)."""
   if '--list_configs' in (sys.argv[1:] if argv is None else argv):  # needs no Config
     print(config_docs.list_text())
     return
-  with cli.reported():
-    args, config = experiment.parse_flags(__doc__, argv, extra_flags=add_flags)
-    parallel.initialize_distributed(args.coordinator_address, args.num_processes,
-                                    args.process_id)
-    training.train(config)
+  args, config = experiment.parse_flags(__doc__, argv, extra_flags=add_flags, prog='train.py')
+  parallel.initialize_distributed(args.coordinator_address, args.num_processes, args.process_id)
+  training.train(config)
 
 
 if __name__ == '__main__':

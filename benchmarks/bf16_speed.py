@@ -12,7 +12,6 @@ Variants (alternated step by step, so machine noise hits all alike):
 With --mlp_only the bare MLP's forward + backward on the step's sample shapes is timed instead
 of the whole train step.
 """
-import argparse
 import sys
 import time
 
@@ -23,6 +22,7 @@ import numpy as np
 
 from benchmarks import common
 from internal.core import models
+from internal.run import cli
 from internal.run import train_utils
 
 
@@ -104,8 +104,7 @@ def run(batch, samples, steps, mlp_only=False, with_autodiff=False):
 
 
 def make_parser():
-  parser = argparse.ArgumentParser(prog='python -m benchmarks.bf16_speed', description=__doc__,
-                                   formatter_class=argparse.RawDescriptionHelpFormatter)
+  parser = cli.parser('python -m benchmarks.bf16_speed', __doc__)
   common.add_step_flags(parser, 'timed rounds (each times every variant once)')
   parser.add_argument('--mlp_only', action='store_true',
                       help="time the bare MLP's forward + backward instead of the train step")
@@ -114,6 +113,7 @@ def make_parser():
   return parser
 
 
+@cli.main
 def main(argv=None):
   args = make_parser().parse_args(sys.argv[1:] if argv is None else argv)
   result = run(args.batch, args.samples, args.steps, args.mlp_only, args.with_autodiff)

@@ -8,7 +8,6 @@ generation is timed too), and writes the wall seconds of each, their sum, the te
 number of test views. tests/docs_numbers_test.py checks the README's first command against it.
 Run it on a quiet machine: nothing else heavy beside it.
 """
-import argparse
 import glob
 import json
 import os
@@ -19,13 +18,13 @@ import time
 
 from benchmarks import common
 from benchmarks import suite
+from internal.run import cli
 
 SCRIPTS = ('train.py', 'eval.py', 'render.py')
 
 
 def make_parser():
-  parser = argparse.ArgumentParser(prog='python -m benchmarks.demo_run', description=__doc__,
-                                   formatter_class=argparse.RawDescriptionHelpFormatter)
+  parser = cli.parser('python -m benchmarks.demo_run', __doc__)
   parser.add_argument('--out', default=os.path.join(common.ROOT, 'benchmarks', 'results',
                                                     'demo.json'), help='the JSON file to write')
   return parser
@@ -46,6 +45,7 @@ def run_demo(folder):
   return seconds
 
 
+@cli.main
 def main(argv=None):
   args = make_parser().parse_args(argv)
   with tempfile.TemporaryDirectory(prefix='demo_run_') as folder:

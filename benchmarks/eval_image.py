@@ -7,7 +7,6 @@ Uses a freshly initialized paper-size mip-NeRF (2 levels x 128 samples, 8 x 256 
 rays of the dataset's test-image size, renders in chunks of --chunk rays and scores PSNR, SSIM and
 LPIPS against a random target. Prints seconds and the process's peak resident memory.
 """
-import argparse
 import json
 import resource
 import sys
@@ -22,6 +21,7 @@ from internal.core import lpips
 from internal.core import models
 from internal.geometry import camera
 from internal.geometry import poses as poses_lib
+from internal.run import cli
 from internal.run import render_utils
 
 SIZES = {'dtu': (300, 400, 'cone'), 'llff': (378, 504, 'cylinder')}
@@ -44,8 +44,7 @@ def test_rays(dataset):
 
 
 def make_parser():
-  parser = argparse.ArgumentParser(prog='python -m benchmarks.eval_image', description=__doc__,
-                                   formatter_class=argparse.RawDescriptionHelpFormatter)
+  parser = cli.parser('python -m benchmarks.eval_image', __doc__)
   parser.add_argument('--dataset', choices=sorted(SIZES), default='dtu',
                       help="the test image's size and ray shape: dtu or llff")
   parser.add_argument('--chunk', type=int, default=4096, help='rays rendered at a time')
@@ -53,6 +52,7 @@ def make_parser():
   return parser
 
 
+@cli.main
 def main(argv=None):
   args = make_parser().parse_args(sys.argv[1:] if argv is None else argv)
   h, w, ray_shape = SIZES[args.dataset]

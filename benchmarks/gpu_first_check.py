@@ -36,7 +36,6 @@ Without a GPU it refuses to run unless --dry_run: 64 rays, 8 samples, a 2 x 32 M
 steps, a 16 px scene, XLA's optimizations off (its time is the compiles); it checks the code
 paths, not the card.
 """
-import argparse
 import contextlib
 import functools
 import importlib.metadata
@@ -50,7 +49,8 @@ import time
 import traceback
 
 from benchmarks import gpu_tier
-from internal.experiments.study.run import write_json
+from internal.experiments.run_status import write_json
+from internal.run import cli
 
 CONFIGS = {'freenerf': 'dtu_3_freenerf', 'regnerf': 'dtu_3_regnerf'}
 ESTIMATE_S = {'machine': 10, 'steps_freenerf_default': 70, 'steps_regnerf_default': 80,
@@ -70,9 +70,7 @@ GIB = 2.0**30
 
 
 def make_parser():
-  parser = argparse.ArgumentParser(prog='python -m benchmarks.gpu_first_check',
-                                   description=__doc__,
-                                   formatter_class=argparse.RawDescriptionHelpFormatter)
+  parser = cli.parser('python -m benchmarks.gpu_first_check', __doc__)
   parser.add_argument('--out', default='runs/gpu_first_check',
                       help='results, part files, scene, run and compilation cache (the same '
                       'folder resumes)')
@@ -177,7 +175,8 @@ def step_part(method, precision, ctx):
   import jax
   import numpy as np
   from benchmarks import paper_costs
-  from internal.run import experiment, parallel, training
+  from internal.core import parallel
+  from internal.run import experiment, training
   ensure_scene(ctx)
   inputs = training.load_inputs(ctx.config(method, 'steps_run'))  # never written
   config, model = inputs.config, inputs.model
@@ -358,6 +357,7 @@ def jax_settings(ctx):
     compilation_cache.reset_cache()
 
 
+@cli.main
 def main(argv=None):
   args = make_parser().parse_args(argv)
   ctx = Context(args.out, args.dry_run, args.budget_s)

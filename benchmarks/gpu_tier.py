@@ -26,7 +26,6 @@ internal/experiments/study/report_long.py).
 Resumable like the study: a finished run is not trained again, a cached group not measured
 again. Nothing else depends on it; it refuses to run without a GPU unless --allow_cpu.
 """
-import argparse
 import dataclasses
 import os
 import signal
@@ -37,8 +36,10 @@ import time
 
 from benchmarks import paper_costs
 from internal.core import errors
+from internal.experiments import run_status
 from internal.experiments.study import plan
 from internal.experiments.study import run as study_run
+from internal.run import cli
 from internal.run import stop_signals
 
 GPU_PLATFORMS = ('gpu', 'cuda', 'rocm')
@@ -51,8 +52,7 @@ _clock = time.monotonic  # The clock the budget is read on (the tests fake it).
 
 
 def make_parser():
-  parser = argparse.ArgumentParser(prog='python -m benchmarks.gpu_tier', description=__doc__,
-                                   formatter_class=argparse.RawDescriptionHelpFormatter)
+  parser = cli.parser('python -m benchmarks.gpu_tier', __doc__)
   parser.add_argument('--out', default='runs/gpu_tier', help='where results and runs go')
   parser.add_argument('--minutes', type=float, default=10.0,
                       help='training time of each method on the DTU-like scene')
@@ -214,7 +214,7 @@ def cached_measure(out, steps, extra_bindings, deadline, progress):
       raise Stop(f'measuring {name} ran past the {left:.0f} s left') from None
     seconds = _clock() - began
     progress.measuring = None
-    study_run.write_json(path, dict(key, measurement=measurement, seconds=seconds))
+    run_status.write_json(path, dict(key, measurement=measurement, seconds=seconds))
     longest = max(longest, seconds)
     progress.measured += 1
     return measurement
@@ -229,7 +229,7 @@ def write_step_times(out, configs, steps, machine, extra_bindings, deadline, pro
   rows = paper_costs.projected(names, steps, extra_bindings=extra_bindings,
                                measure=cached_measure(out, steps, extra_bindings, deadline,
                                                       progress))
-  study_run.write_json(os.path.join(out, 'step_times.json'), {'machine': machine, 'rows': rows})
+  run_status.write_json(os.path.join(out, 'step_times.json'), {'machine': machine, 'rows': rows})
   with open(os.path.join(out, 'step_times.md'), 'w') as f:
     f.write(paper_costs.markdown(rows, machine))
   return rows
@@ -259,6 +259,7 @@ def tier(args, deadline, progress):
   return FINISHED
 
 
+@cli.main
 def main(argv=None):
   started = _clock()
   args = make_parser().parse_args(argv)

@@ -38,6 +38,7 @@ import sys
 import tempfile
 
 from benchmarks import common
+from internal.run import cli
 
 DATASETS = ('dtu', 'llff', 'blender')
 # Generated-scene size per dataset layout: divisible by the paper configs' factor (DTU 4, LLFF 8).
@@ -456,8 +457,7 @@ def write(out_dir, machine, rows, measured=None, measured_path=None):
 
 
 def make_parser():
-  parser = argparse.ArgumentParser(prog='python -m benchmarks.paper_costs', description=__doc__,
-                                   formatter_class=argparse.RawDescriptionHelpFormatter)
+  parser = cli.parser('python -m benchmarks.paper_costs', __doc__)
   parser.add_argument('--card', choices=list(CARDS), default=DEFAULT_CARD,
                       help="the card the GPU columns estimate (default A40, the release's card)")
   parser.add_argument('--measured', default=None,
@@ -472,6 +472,7 @@ def make_parser():
   return parser
 
 
+@cli.main
 def main(argv=None):
   args = make_parser().parse_args(argv)
   if args.child:  # One measurement, as one JSON line (projected's child process).

@@ -7,7 +7,6 @@ Trains configs/demo.gin with MLP.matmul_dtype = 'float32' and 'bfloat16' for the
 steps on the same generated scene, evaluates both, and prints test PSNR, SSIM, depth error and the
 training time of each.
 """
-import argparse
 import json
 import os
 import subprocess
@@ -15,6 +14,7 @@ import sys
 import time
 
 from benchmarks import common
+from internal.run import cli
 
 ROOT = common.ROOT
 
@@ -29,9 +29,7 @@ def run(script, bindings):
 
 
 def make_parser():
-  parser = argparse.ArgumentParser(prog='python -m benchmarks.precision_accuracy',
-                                   description=__doc__,
-                                   formatter_class=argparse.RawDescriptionHelpFormatter)
+  parser = cli.parser('python -m benchmarks.precision_accuracy', __doc__)
   parser.add_argument('--steps', type=int, default=500, help='training steps of each run')
   parser.add_argument('--run_dir', default=os.path.join(ROOT, 'runs', 'precision'),
                       help='folder of the two runs (RUN_DIR/float32, RUN_DIR/bfloat16)')
@@ -39,6 +37,7 @@ def make_parser():
   return parser
 
 
+@cli.main
 def main(argv=None):
   args = make_parser().parse_args(sys.argv[1:] if argv is None else argv)
   results = {}

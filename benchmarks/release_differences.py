@@ -8,7 +8,6 @@ functions. `--scene_dir` (a generated DTU-layout scene, `python -m internal.data
 dtu`) adds the DTU resize and LPIPS input-range rows; without it a 64-wide scene is generated in
 a temporary folder.
 """
-import argparse
 import os
 import sys
 import tempfile
@@ -25,6 +24,7 @@ from internal.core import ray_sampling
 from internal.core import rendering
 from internal.data import dtu
 from internal.geometry import camera
+from internal.run import cli
 
 
 def _row(name, measure, value):
@@ -110,15 +110,14 @@ def scene_rows(scene_dir):
 
 
 def make_parser():
-  parser = argparse.ArgumentParser(prog='python -m benchmarks.release_differences',
-                                   description=__doc__,
-                                   formatter_class=argparse.RawDescriptionHelpFormatter)
+  parser = cli.parser('python -m benchmarks.release_differences', __doc__)
   parser.add_argument('--scene_dir', default=None,
                       help='a generated DTU-layout scene (default: a 64-wide one in a temporary '
                       'folder)')
   return parser
 
 
+@cli.main
 def main(argv=None):
   args = make_parser().parse_args(sys.argv[1:] if argv is None else argv)
   alpha_rows()

@@ -8,12 +8,12 @@ and prints the temporary buffer size of XLA's memory analysis in GiB (the activa
 workspaces of one step). README.md and docs/troubleshooting.md quote the JSON it writes
 (tests/docs_numbers_test.py checks them).
 """
-import argparse
 import sys
 
 import jax
 
 from benchmarks import common
+from internal.run import cli
 from internal.run import train_utils
 
 
@@ -26,8 +26,7 @@ def step_temp_gib(name):
 
 
 def make_parser():
-  parser = argparse.ArgumentParser(prog='python -m benchmarks.step_memory', description=__doc__,
-                                   formatter_class=argparse.RawDescriptionHelpFormatter)
+  parser = cli.parser('python -m benchmarks.step_memory', __doc__)
   parser.add_argument('settings', nargs='*', choices=list(common.SETTINGS), metavar='SETTING',
                       help='suite settings to compile (default: all): ' +
                       ', '.join(common.SETTINGS))
@@ -36,6 +35,7 @@ def make_parser():
   return parser
 
 
+@cli.main
 def main(argv=None):
   args = make_parser().parse_args(sys.argv[1:] if argv is None else argv)
   temps = {}

@@ -22,6 +22,7 @@ import numpy as np
 
 from benchmarks import common
 from benchmarks import paper_costs
+from internal.run import cli
 
 
 def measure_step(name, steps, quick=False):
@@ -185,8 +186,7 @@ def derived(steps, render, bf16_pair=None):
 
 
 def make_parser():
-  parser = argparse.ArgumentParser(prog='python -m benchmarks.suite', description=__doc__,
-                                   formatter_class=argparse.RawDescriptionHelpFormatter)
+  parser = cli.parser('python -m benchmarks.suite', __doc__)
   parser.add_argument('--quick', action='store_true', help='two tiny settings (smoke check)')
   parser.add_argument('--steps', type=int, default=3, help='timed steps per setting')
   parser.add_argument('--out_dir', default=os.path.join(common.ROOT, 'benchmarks', 'results'),
@@ -279,6 +279,7 @@ def write_projected(args):
   print(text)
 
 
+@cli.main
 def main(argv=None):
   args = make_parser().parse_args(sys.argv[1:] if argv is None else argv)
   if args.child:

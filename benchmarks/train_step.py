@@ -6,7 +6,6 @@
 FreeNeRF here = frequency mask ('paper' mode, mid-schedule) + L_occ; mip-NeRF = all-ones masks and
 no L_occ. The two steps are timed alternately in one process so machine noise hits both alike.
 """
-import argparse
 import platform
 import sys
 import time
@@ -17,6 +16,7 @@ import numpy as np
 from benchmarks import common
 from internal.config import configs
 from internal.core import models
+from internal.run import cli
 from internal.run import train_utils
 
 
@@ -42,14 +42,14 @@ def time_steps(steps, states, batch, num_steps):
 
 
 def make_parser():
-  parser = argparse.ArgumentParser(prog='python -m benchmarks.train_step', description=__doc__,
-                                   formatter_class=argparse.RawDescriptionHelpFormatter)
+  parser = cli.parser('python -m benchmarks.train_step', __doc__)
   common.add_step_flags(parser, 'timed steps per variant')
   parser.add_argument('--attribute', action='store_true',
                       help='also time the frequency mask alone and L_occ alone')
   return parser
 
 
+@cli.main
 def main(argv=None):
   args = make_parser().parse_args(sys.argv[1:] if argv is None else argv)
   batch = jax.device_put(common.random_batch(args.batch))

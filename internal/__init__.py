@@ -12,8 +12,12 @@ run          one run: experiment set-up, train step and loop, checkpoints, clock
              signals, evaluation, whole-image renders, videos, logs, the scripts' error exits
 experiments  many runs: run folders' state, the paper tables, Slurm, the accuracy-vs-time study
 """
+import logging
 import os
 
 LAYERS = ('core', 'geometry', 'data', 'config', 'run', 'experiments')
 # The project folder (configs/, the view splits), whatever the working directory.
 PROJECT_ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+# The library logs through logging.getLogger(__name__) and shows nothing unless its user (or a
+# command, internal/run/cli.py) configures logging: no `lastResort` lines on stderr.
+logging.getLogger('internal').addHandler(logging.NullHandler())

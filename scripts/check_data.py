@@ -13,17 +13,15 @@ the report's second line says which tree it found.
 
 Exit status 0 when every table can run on every scene checked, 1 otherwise.
 """
-import argparse
 import os
 import sys
 
-from internal.core import errors
 from internal.data import data_check
+from internal.run import cli
 
 
 def make_parser():
-  parser = argparse.ArgumentParser(prog='python -m scripts.check_data', description=__doc__,
-                                   formatter_class=argparse.RawDescriptionHelpFormatter)
+  parser = cli.parser('python -m scripts.check_data', __doc__)
   parser.add_argument('data_dir', help='the dataset root (or one LLFF / Blender scene folder)')
   parser.add_argument('--dataset', required=True, choices=data_check.DATASETS,
                       help='which layout to check')
@@ -38,15 +36,12 @@ def make_parser():
   return parser
 
 
+@cli.main
 def main(argv=None):
   args = make_parser().parse_args(sys.argv[1:] if argv is None else argv)
   if not os.path.isdir(args.data_dir):
-    sys.exit(f'error: {args.data_dir} is not a folder; pass the dataset root (docs/data.md)')
-  try:
-    report = data_check.check(args.dataset, args.data_dir, args.scenes, args.mask_dir,
-                              args.factor)
-  except errors.DatasetError as e:
-    sys.exit(f'error: {e}')
+    cli.fail(f'{args.data_dir} is not a folder; pass the dataset root (docs/data.md)')
+  report = data_check.check(args.dataset, args.data_dir, args.scenes, args.mask_dir, args.factor)
   print(data_check.format_report(report))
   return 0 if report.complete else 1
 

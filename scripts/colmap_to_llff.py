@@ -8,7 +8,6 @@ registered image in sorted name order, the pose in LLFF's [down, right, back] co
 percentiles, as LLFF's imgs2poses.py). Then train with configs/llff_*.gin and
 Config.data_dir = 'OUT' (see docs/data.md, "Your own photos").
 """
-import argparse
 import os
 import sys
 
@@ -17,11 +16,11 @@ import numpy as np
 from internal.data import colmap
 from internal.data import colmap_llff
 from internal.data import llff
+from internal.run import cli
 
 
 def make_parser():
-  parser = argparse.ArgumentParser(prog='python -m scripts.colmap_to_llff', description=__doc__,
-                                   formatter_class=argparse.RawDescriptionHelpFormatter)
+  parser = cli.parser('python -m scripts.colmap_to_llff', __doc__)
   parser.add_argument('--colmap_dir', required=True,
                       help='the COLMAP model folder with cameras, images, points3D (.bin or .txt)')
   parser.add_argument('--out', required=True,
@@ -71,16 +70,17 @@ def summary(model, conversion, path):
       f' to {conversion.num_depths.max()} points per image)']
 
 
+@cli.main
 def main(argv=None):
   args = make_parser().parse_args(sys.argv[1:] if argv is None else argv)
   path = os.path.join(args.out, 'poses_bounds.npy')
   if os.path.exists(path) and not args.overwrite:
-    sys.exit(f'error: {path} exists; pass --overwrite to replace it')
+    cli.fail(f'{path} exists; pass --overwrite to replace it')
   try:
     model = colmap.read_model(args.colmap_dir)
     conversion = colmap_llff.convert(model)
   except colmap.ColmapError as e:
-    sys.exit(f'error: {e}')
+    cli.fail(e)
   os.makedirs(args.out, exist_ok=True)
   np.save(path, conversion.poses_bounds)
   for line in summary(model, conversion, path):

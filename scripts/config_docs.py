@@ -6,15 +6,14 @@ configs.
     python -m scripts.config_docs --list      # the paper configs, one line each
     python -m scripts.config_docs             # print the Markdown
 """
-import argparse
 import sys
 
 from internal.config import config_docs
+from internal.run import cli
 
 
 def make_parser():
-  parser = argparse.ArgumentParser(prog='python -m scripts.config_docs', description=__doc__,
-                                   formatter_class=argparse.RawDescriptionHelpFormatter)
+  parser = cli.parser('python -m scripts.config_docs', __doc__)
   action = parser.add_mutually_exclusive_group()
   action.add_argument('--write', action='store_true', help='write the Markdown to --path')
   action.add_argument('--check', action='store_true',
@@ -26,6 +25,7 @@ def make_parser():
   return parser
 
 
+@cli.main
 def main(argv=None):
   args = make_parser().parse_args(sys.argv[1:] if argv is None else argv)
   if args.list:

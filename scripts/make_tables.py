@@ -9,7 +9,6 @@ over the scenes found, and its "Scenes" column says how many of the expected sce
 scans, LLFF's 8 scenes) that is. Missing scenes are listed under the table and printed.
 Writes DIR/tables.md and DIR/tables.csv (DIR defaults to RUNS_DIR).
 """
-import argparse
 import sys
 
 from internal.experiments import tables
@@ -17,18 +16,17 @@ from internal.run import cli
 
 
 def make_parser():
-  parser = argparse.ArgumentParser(prog='python -m scripts.make_tables', description=__doc__,
-                                   formatter_class=argparse.RawDescriptionHelpFormatter)
+  parser = cli.parser('python -m scripts.make_tables', __doc__)
   parser.add_argument('runs_dir', help='folder holding the per-scene run folders')
   parser.add_argument('--out', help='output folder (default: runs_dir)')
   parser.add_argument('--paper', default=tables.PAPER_FILE, help='published numbers (JSON)')
   return parser
 
 
+@cli.main
 def main(argv=None):
   args = make_parser().parse_args(sys.argv[1:] if argv is None else argv)
-  with cli.reported():
-    paths, notes = tables.make_tables(args.runs_dir, args.out or args.runs_dir, args.paper)
+  paths, notes = tables.make_tables(args.runs_dir, args.out or args.runs_dir, args.paper)
   for line in notes:
     print(line)
   for path in paths:

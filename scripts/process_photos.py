@@ -10,7 +10,6 @@ DIR/poses_bounds.npy. Photos COLMAP could not register are moved to DIR/unregist
 COLMAP's workspace is DIR/colmap/. Then scripts.check_data runs on DIR and the train command is
 printed (docs/data.md, "Your own photos").
 """
-import argparse
 import sys
 
 from internal.data import data_check
@@ -19,8 +18,7 @@ from internal.run import cli
 
 
 def make_parser():
-  parser = argparse.ArgumentParser(prog='python -m scripts.process_photos', description=__doc__,
-                                   formatter_class=argparse.RawDescriptionHelpFormatter)
+  parser = cli.parser('python -m scripts.process_photos', __doc__)
   parser.add_argument('scene_dir', help='the scene folder; its images/ holds the photos')
   parser.add_argument('--matcher', default='auto', choices=photos.MATCHERS,
                       help=f'auto: exhaustive up to {photos.EXHAUSTIVE_MAX} photos, else '
@@ -37,14 +35,14 @@ def make_parser():
   return parser
 
 
+@cli.main
 def main(argv=None):
   args = make_parser().parse_args(sys.argv[1:] if argv is None else argv)
-  with cli.reported():
-    result = photos.process(args.scene_dir, args.matcher, args.camera_model, args.factors,
-                            args.overwrite, verbose=args.verbose)
-    factor = data_check.PAPER_FACTORS['llff']
-    report = data_check.check('llff', args.scene_dir,
-                              factor=factor if factor in args.factors else max(args.factors))
+  result = photos.process(args.scene_dir, args.matcher, args.camera_model, args.factors,
+                          args.overwrite, verbose=args.verbose)
+  factor = data_check.PAPER_FACTORS['llff']
+  report = data_check.check('llff', args.scene_dir,
+                            factor=factor if factor in args.factors else max(args.factors))
   for line in result.warnings:
     print(f'warning: {line}')
   print(data_check.format_report(report))

@@ -13,13 +13,14 @@ OUT/results.jsonl; OUT/results.md is the table (mean of the five views, seeds si
 the released code's rows when `--release_results` names a JSON-lines file of the same fields.
 (~16 minutes per run on 2 CPU cores.)
 """
-import argparse
 import json
 import os
 import subprocess
 import sys
 
 import numpy as np
+
+from internal.run import cli
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 METHODS = ('mipnerf', 'freenerf')
@@ -35,8 +36,7 @@ SCALE = [
 
 
 def make_parser():
-  parser = argparse.ArgumentParser(prog='python -m scripts.release_parity', description=__doc__,
-                                   formatter_class=argparse.RawDescriptionHelpFormatter)
+  parser = cli.parser('python -m scripts.release_parity', __doc__)
   parser.add_argument('--out', default='runs/parity', help='output folder (runs, results)')
   parser.add_argument('--scene_dir', default=None,
                       help='the generated DTU-layout scene (default OUT/scene; made if missing)')
@@ -136,6 +136,7 @@ def write_table(out, release_path):
   return text
 
 
+@cli.main
 def main(argv=None):
   args = make_parser().parse_args(sys.argv[1:] if argv is None else argv)
   out = os.path.abspath(args.out)

@@ -23,18 +23,17 @@ against training time with the seed spread as a band, and tables what each knob 
 `--background` detaches the study and logs to OUT/study.log; `--status` prints how far it is. Run
 it alone on the machine: the time axis is wall time.
 """
-import argparse
 import os
 import subprocess
 import sys
 
 from internal.experiments.study import plan
 from internal.experiments.study import run as study_run
+from internal.run import cli
 
 
 def make_parser():
-  parser = argparse.ArgumentParser(prog='python -m scripts.study', description=__doc__,
-                                   formatter_class=argparse.RawDescriptionHelpFormatter)
+  parser = cli.parser('python -m scripts.study', __doc__)
   parser.add_argument('--out', default='runs/study', help='runs, scenes and points.csv')
   parser.add_argument('--report_dir', default=None,
                       help='plots and results.md (default: OUT/report)')
@@ -68,6 +67,7 @@ def print_baselines(rows):
   print('\n'.join(report_text.baselines_section(runs, report_data.infer_base(runs)[0])))
 
 
+@cli.main
 def main(argv=None):
   argv = sys.argv[1:] if argv is None else argv
   args = make_parser().parse_args(argv)

@@ -10,27 +10,27 @@ knobs work. A section whose part has no rows is skipped with one line in results
 OUT/*.png, OUT/results.md (embeds the PNGs by file name, gives the tables and the generated
 sentences) and OUT/headlines.json (the sentences and their numbers); prints the sentences.
 """
-import argparse
 import json
 import os
 import sys
 
 from internal.experiments.study import report_text
+from internal.run import cli
 
 
 def make_parser():
-  parser = argparse.ArgumentParser(prog='python -m scripts.study_report', description=__doc__,
-                                   formatter_class=argparse.RawDescriptionHelpFormatter)
+  parser = cli.parser('python -m scripts.study_report', __doc__)
   parser.add_argument('--points', default='runs/study/points.csv', help='the study points CSV')
   parser.add_argument('--out', default='docs/accuracy_vs_time', help='output folder')
   return parser
 
 
+@cli.main
 def main(argv=None):
   """Writes the report; returns its headlines ({name: {'sentence': ..., numbers...}})."""
   args = make_parser().parse_args(sys.argv[1:] if argv is None else argv)
   if not os.path.isfile(args.points):
-    raise SystemExit(f'error: {args.points} not found; run scripts/study.py first.')
+    cli.fail(f'{args.points} not found; run scripts/study.py first.')
   paths = report_text.write_report(args.points, args.out)
   for path in paths:
     print(f'wrote {path}')

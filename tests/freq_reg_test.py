@@ -10,6 +10,7 @@ from internal.config import configs
 from internal.core import encoding
 from internal.core import freq_reg
 from internal.core import models
+from internal.run import train_settings
 from tests.helpers import float64_reference as ref
 
 T = 30  # a small schedule, checked at every step 0 .. T + 3
@@ -364,26 +365,33 @@ def _model_config(**overrides):
   return model, configs.Config(**{'max_steps': 100, **overrides})
 
 
+def _masks(config, model, step):
+  """The masks of `model` at `step` under the schedule the run layer reads from `config`."""
+  return freq_reg.frequency_masks(step, *models.point_and_view_band_ids(model),
+                                  train_settings.mask_schedule(config))
+
+
 def test_frequency_masks_follow_the_config():
   model, config = _model_config(freq_reg_end_ratio=0.5)
   p_ids, v_ids = models.point_and_view_band_ids(model)
-  pm, vm = freq_reg.frequency_masks(config, model, 10)
+  pm, vm = _masks(config, model, 10)
   np.testing.assert_allclose(np.asarray(pm), ref.paper_mask(10, 50, p_ids), atol=1e-6)
   np.testing.assert_allclose(np.asarray(vm), ref.paper_mask(10, 50, v_ids), atol=1e-6)
   model, config = _model_config(freq_reg_mode='release_jax', freq_reg_end_ratio=None,
                                 freq_reg_end_steps=30)
-  pm, _ = freq_reg.frequency_masks(config, model, 10)
+  pm, _ = _masks(config, model, 10)
   np.testing.assert_allclose(np.asarray(pm), ref.release_jax_mask(10, 30, 99), atol=1e-6)
   model, config = _model_config(freq_reg=False)
-  pm, vm = freq_reg.frequency_masks(config, model, 1)
+  pm, vm = _masks(config, model, 1)
   assert np.all(np.asarray(pm) == 1) and np.all(np.asarray(vm) == 1)
 
 
 def test_frequency_front_and_end_follow_the_config():
   _, config = _model_config(freq_reg_end_ratio=0.5)
-  assert freq_reg.frequency_reg_end(config) == 50
-  assert float(freq_reg.frequency_front(config, 10)) == pytest.approx(0.2)
-  assert float(freq_reg.frequency_front(config, 80)) == 1.0
+  schedule = train_settings.mask_schedule(config)
+  assert schedule.end_step == 50
+  assert float(freq_reg.frequency_front(10, schedule)) == pytest.approx(0.2)
+  assert float(freq_reg.frequency_front(80, schedule)) == 1.0
   for off in (dict(freq_reg=False), dict(freq_reg_mode='fixed', freq_reg_fixed_ratio=0.5)):
     _, config = _model_config(**off)
-    assert float(freq_reg.frequency_front(config, 10)) == 1.0
+    assert float(freq_reg.frequency_front(10, train_settings.mask_schedule(config))) == 1.0

@@ -14,6 +14,7 @@ import pytest
 
 from benchmarks import gpu_tier
 from benchmarks import paper_costs
+from internal.experiments import run_status
 from internal.experiments.study import plan
 from internal.experiments.study import run as study_run
 from internal.run import training
@@ -136,7 +137,7 @@ def test_the_deadlines_sigterm_stops_the_study_cleanly(tmp_path, faked, capsys, 
   interrupted = []
 
   def sleeping_study(out, *args, **kwargs):
-    study_run.write_json(os.path.join(out, 'progress.json'), {
+    run_status.write_json(os.path.join(out, 'progress.json'), {
         'runs_done': 1, 'runs_total': 3, 'current_run': 'dtu_freenerf'})
     try:
       if external:

@@ -5,12 +5,14 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from benchmarks.common import random_batch
 from internal.config import configs
 from internal.core import freq_reg
 from internal.core import losses
 from internal.core import models
+from internal.core import schedules
+from internal.run import train_settings
 from internal.run import train_utils
+from tests.helpers import train_states
 
 
 
@@ -52,7 +54,7 @@ def setup(micro, rays=64, samples=8):
                                     f'Config.grad_accum_steps = {micro}'])
   model = models.MipNerfModel(num_samples=samples, mlp=models.MLP(net_depth=2, net_width=32,
                                                                   net_width_condition=16))
-  batch = random_batch(rays, seed=2)
+  batch = train_states.sphere_batch(seed=2, n=rays)
   state = train_utils.create_train_state(model, config,
                                          jax.tree_util.tree_map(lambda x: x[:4], batch.rays))
   return config, model, batch, state
@@ -66,7 +68,8 @@ def test_accumulated_gradient_is_the_mean_of_the_slices_gradients():
   config, model, batch, state = setup(micro)
   new_state, stats = jax.jit(train_utils.make_train_step(model, config))(state, batch)
   key = jax.random.fold_in(jax.random.key(config.seed + 1), 1)
-  pm, vm = freq_reg.frequency_masks(config, model, 1)
+  settings = train_settings.TrainSettings.from_config(config)
+  pm, vm = freq_reg.frequency_masks(1, *models.point_and_view_band_ids(model), settings.masks)
 
   def slice_loss(params, part, index):
     outs = model.apply({'params': params}, jax.random.fold_in(key, index), part.rays, True,
@@ -83,12 +86,12 @@ def test_accumulated_gradient_is_the_mean_of_the_slices_gradients():
   mean = jax.tree_util.tree_map(lambda *g: sum(g) / micro, *grads)
   norm = float(jnp.sqrt(sum(jnp.sum(g**2) for g in jax.tree_util.tree_leaves(mean))))
   np.testing.assert_allclose(stats['grad_norm_raw'], norm, rtol=1e-5)
-  expected, _ = train_utils.apply_update(state, 1, 1, mean, train_utils.make_optimizer(config),
-                                         config)
+  expected, _ = train_utils.apply_update(state, 1, 1, mean, train_utils.make_optimizer(settings),
+                                         settings)
   got_leaves = jax.tree_util.tree_leaves_with_path(new_state.params)
   want_leaves = jax.tree_util.tree_leaves(expected.params)
   assert len(got_leaves) == len(want_leaves) > 4
-  lr = float(train_utils.learning_rate(config, 1))
+  lr = float(schedules.learning_rate_at(1, settings.lr))
   for (path, got), want, before in zip(got_leaves, want_leaves,
                                        jax.tree_util.tree_leaves(state.params)):
     # Adam's first step moves each entry by about lr; 1e-4 of that is float32 noise in the mean.

@@ -10,7 +10,7 @@ from internal.config import configs
 from internal.core import models
 from internal.run import experiment
 from internal.run import train_utils
-from benchmarks.common import random_batch
+from tests.helpers import train_states
 
 
 def _dot_precisions(config):
@@ -18,7 +18,7 @@ def _dot_precisions(config):
   experiment's matmul-precision context."""
   model = models.MipNerfModel(num_samples=4, mlp=models.MLP(net_depth=2, net_width=16,
                                                               net_width_condition=8))
-  batch = random_batch(8)
+  batch = train_states.sphere_batch(n=8)
   state = train_utils.create_train_state(model, config, batch.rays)
   with experiment.matmul_precision(config):
     text = jax.jit(train_utils.make_train_step(model, config)).lower(state, batch).as_text()

@@ -15,7 +15,7 @@ from internal.data.synthetic import scenes
 from internal.data.synthetic import writers
 from internal.run import checkpoints
 from internal.run import train_clock
-from internal.run import train_utils
+from internal.run import train_settings
 from tests.helpers import float64_reference as ref
 from tests.helpers import tiny_runs
 from tests.helpers import train_states
@@ -173,9 +173,10 @@ def test_exponential_learning_rate():
   gin.clear_config()
   config = configs.Config(lr_schedule='exponential', lr_init=5e-4, lr_decay_rate=0.1,
                           lr_decay_steps=500000, lr_delay_steps=0)
-  assert float(train_utils.learning_rate(config, 1234)) == pytest.approx(lr(1234), rel=1e-6)
+  lr_of = lambda c, s: schedules.learning_rate_at(s, train_settings.TrainSettings.from_config(c).lr)
+  assert float(lr_of(config, 1234)) == pytest.approx(lr(1234), rel=1e-6)
   with pytest.raises(ValueError, match='lr_schedule'):
-    train_utils.learning_rate(configs.Config(lr_schedule='cosine'), 1)
+    lr_of(configs.Config(lr_schedule='cosine'), 1)
 
 
 def test_centre_crop_is_nerfs():

@@ -9,11 +9,13 @@ import pytest
 from internal.config import configs
 from internal.core import losses
 from internal.core import models
+from internal.core import schedules
 from internal.data.synthetic import scenes
 from internal.data.synthetic import writers
 from internal.data import views as views_lib
 from internal.geometry import random_poses
 from internal.geometry.rays import Rays
+from internal.run import train_settings
 from internal.run import train_utils
 from tests.helpers import tiny_runs
 from tests.helpers import tiny_views
@@ -85,7 +87,9 @@ def test_depth_tv_of_the_train_step_weights_by_stop_gradient_opacity():
 
   def total(distances, accs, tv_mult):
     outs = [{'distance': d, 'acc': a} for d, a in zip(distances, accs)]
-    return train_utils._depth_tv(outs, 2, tv_mult, config)[0]
+    settings = train_settings.TrainSettings.from_config(config)
+    return train_utils._depth_tv(outs, 2, tv_mult, settings.losses.coarse_mult,
+                                 settings.depth_tv)[0]
   distances = [lv['distance'] for lv in levels]
   accs = [lv['acc'] for lv in levels]
   g_depth, g_acc = jax.grad(total, argnums=(0, 1))(distances, accs, 400.0)
@@ -106,14 +110,14 @@ def _config(**overrides):
 def test_depth_tv_weight_anneals_linearly_from_400_to_0_1_over_512_steps():
   """The release's compute_tvnorm_weight: start (1 - w) + end w, w = clip(step / 512, 0, 1)."""
   config = _config(depth_tv_mult=400.0, depth_tv_mult_final=0.1, depth_tv_anneal_steps=512)
-  weight = jax.jit(lambda s: train_utils.depth_tv_weight(config, s))
+  weight = jax.jit(train_settings.TrainSettings.from_config(config).depth_tv.weight)
   assert float(weight(0)) == pytest.approx(400.0, rel=1e-6)
   assert float(weight(256)) == pytest.approx(200.05, rel=1e-6)
   assert float(weight(128)) == pytest.approx(400.0 * 0.75 + 0.1 * 0.25, rel=1e-6)
   for step in (512, 513, 5000):
     assert float(weight(step)) == pytest.approx(0.1, rel=1e-5)
   constant = _config(depth_tv_mult=3.0)
-  assert float(train_utils.depth_tv_weight(constant, 77)) == 3.0
+  assert float(train_settings.TrainSettings.from_config(constant).depth_tv.weight(77)) == 3.0
 
 
 def _rays(near, far):
@@ -133,11 +137,12 @@ def test_near_far_widen_linearly_from_the_fraction_to_the_full_range(mid):
                    anneal_near_far_mid=mid)
   near, far = np.float32([[0.5], [2.0], [0.0]]), np.float32([[3.5], [6.0], [1.0]])
   rays = _rays(near, far)
+  settings = train_settings.TrainSettings.from_config(config)
 
   @jax.jit
   def annealed(step):
-    fraction = train_utils.near_far_fraction(config, step)
-    out = train_utils.anneal_rays(rays, fraction, config.anneal_near_far_mid)
+    fraction = schedules.near_far_fraction(step, settings.near_far_steps, settings.near_far_start)
+    out = train_utils.anneal_rays(rays, fraction, settings.near_far_mid)
     return fraction, out.near, out.far
 
   centre = near + mid * (far - near)
@@ -153,8 +158,8 @@ def test_near_far_widen_linearly_from_the_fraction_to_the_full_range(mid):
     np.testing.assert_array_equal(n, near)
     np.testing.assert_array_equal(f, far)
   assert annealed._cache_size() == 1  # one trace for every step
-  off = _config()
-  assert float(train_utils.near_far_fraction(off, 0)) == 1.0
+  off = train_settings.TrainSettings.from_config(_config())
+  assert float(schedules.near_far_fraction(0, off.near_far_steps, off.near_far_start)) == 1.0
 
 
 @pytest.fixture(scope='module')

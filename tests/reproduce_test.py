@@ -1,5 +1,6 @@
-"""Tests of scripts/reproduce.py and internal/experiments/run_status.py without training: the plan and its
-bindings, dry runs, the status of run folders, and the scheduler on stand-in commands."""
+"""Tests of scripts/reproduce.py and internal/experiments/{reproduce_plan,reproduce_runner,
+run_status}.py without training: the plan and its bindings, dry runs, the status of run folders,
+the scheduler on stand-in commands, and the atomic JSON writer."""
 import json
 import os
 import socket
@@ -8,6 +9,8 @@ import threading
 
 import pytest
 
+from internal.experiments import reproduce_plan
+from internal.experiments import reproduce_runner
 from internal.experiments import run_status
 from internal.run import logging_utils
 from scripts import reproduce
@@ -25,7 +28,7 @@ def test_dtu_plan_order_names_and_bindings():
                                     'scan21_3_mipnerf', 'scan8_6_freenerf', 'scan21_6_freenerf',
                                     'scan8_6_mipnerf', 'scan21_6_mipnerf']
   run = runs[1]
-  assert run.config == os.path.join(reproduce.CONFIG_DIR, 'dtu_3_freenerf.gin')
+  assert run.config == os.path.join(reproduce_plan.CONFIG_DIR, 'dtu_3_freenerf.gin')
   assert run.run_dir == '/o/scan21_3_freenerf'
   train = run.train_cmd[run.train_cmd.index('--gin_bindings') + 1:]
   assert train == ('Config.data_dir = "/d/Rectified"', 'Config.dtu_scan = 21',
@@ -144,17 +147,17 @@ def test_dry_run_prints_commands_per_gpu_and_skips_done(tmp_path, capsys):
 def _fake_run(root, name, code):
   """A Run whose 'train' prints its device and whose 'eval' exits with `code`."""
   script = 'import os, sys; print("device", os.environ.get("CUDA_VISIBLE_DEVICES"))'
-  return reproduce.Run(name, 'dtu', 'scan8', 3, 'freenerf', 'x.gin', os.path.join(root, name),
-                       (sys.executable, '-c', script),
-                       (sys.executable, '-c', f'import sys; print("error: bad {name}"); '
-                                              f'sys.exit({code})'))
+  return reproduce_plan.Run(name, 'dtu', 'scan8', 3, 'freenerf', 'x.gin',
+                            os.path.join(root, name), (sys.executable, '-c', script),
+                            (sys.executable, '-c', f'import sys; print("error: bad {name}"); '
+                                                   f'sys.exit({code})'))
 
 
 def test_scheduler_uses_one_gpu_per_run_and_goes_on_after_failures(tmp_path):
   root = str(tmp_path)
   runs = [_fake_run(root, f'r{k}', 1 if k == 1 else 0) for k in range(4)]
   said = []
-  results = reproduce.run_all(runs, 2, said.append)
+  results = reproduce_runner.run_all(runs, 2, said.append)
   assert results == {'r0': True, 'r1': False, 'r2': True, 'r3': True}
   devices = set()
   for run in runs:
@@ -169,47 +172,47 @@ def test_scheduler_uses_one_gpu_per_run_and_goes_on_after_failures(tmp_path):
   assert os.path.isfile(os.path.join(runs[0].run_dir, run_status.DONE))
   # A retry clears the failure once the run succeeds.
   fixed = _fake_run(root, 'r1', 0)
-  assert reproduce.run_all([fixed], 0, said.append) == {'r1': True}
+  assert reproduce_runner.run_all([fixed], 0, said.append) == {'r1': True}
   assert run_status.read_state(fixed.run_dir).status == 'done'
 
 
 def test_compile_cache_reaches_every_subprocess(tmp_path):
   """--compile_cache DIR: each train.py / eval.py gets JAX_COMPILATION_CACHE_DIR=DIR (absolute)."""
-  args = reproduce.make_parser().parse_args(['--out', str(tmp_path), '--compile_cache', 'cache'])
-  env = reproduce.child_env(args)
+  env = reproduce_runner.compile_cache_env('cache')
   assert env == {'JAX_COMPILATION_CACHE_DIR': os.path.abspath('cache')}
-  assert reproduce.child_env(reproduce.make_parser().parse_args(['--out', 'o'])) == {}
+  assert reproduce_runner.compile_cache_env(None) == {}
   script = 'import os; print("cache", os.environ.get("JAX_COMPILATION_CACHE_DIR"))'
-  run = reproduce.Run('c', 'dtu', 'scan8', 3, 'freenerf', 'x.gin', str(tmp_path / 'c'),
-                      (sys.executable, '-c', script), (sys.executable, '-c', script))
-  assert reproduce.run_all([run], 0, lambda text: None, env) == {'c': True}
+  run = reproduce_plan.Run('c', 'dtu', 'scan8', 3, 'freenerf', 'x.gin', str(tmp_path / 'c'),
+                           (sys.executable, '-c', script), (sys.executable, '-c', script))
+  assert reproduce_runner.run_all([run], 0, lambda text: None, env) == {'c': True}
   with open(os.path.join(run.run_dir, run_status.LOG)) as f:
     log = f.read()
   assert log.count(f'cache {os.path.abspath("cache")}') == 2  # what each subprocess saw
   assert log.count(f'$ JAX_COMPILATION_CACHE_DIR={os.path.abspath("cache")} ') == 2  # as logged
-  assert reproduce.env_prefix(1, env) == (f'CUDA_VISIBLE_DEVICES=1 '
-                                          f'JAX_COMPILATION_CACHE_DIR={os.path.abspath("cache")} ')
+  assert reproduce_runner.env_prefix(1, env) == (
+      f'CUDA_VISIBLE_DEVICES=1 JAX_COMPILATION_CACHE_DIR={os.path.abspath("cache")} ')
 
 
 def test_runs_per_gpu_shares_each_gpu_among_k_runs_at_once(tmp_path):
   """--gpus 2 --runs_per_gpu 2: four runs at once, two per GPU, none preallocating; with one run
   per GPU the variable is left alone."""
-  assert reproduce.worker_gpus(0, 1) == [None]
-  assert reproduce.worker_gpus(2, 1) == [0, 1]
-  assert reproduce.worker_gpus(2, 3) == [0, 1, 0, 1, 0, 1]
+  assert reproduce_runner.worker_gpus(0, 1) == [None]
+  assert reproduce_runner.worker_gpus(2, 1) == [0, 1]
+  assert reproduce_runner.worker_gpus(2, 3) == [0, 1, 0, 1, 0, 1]
   probe = ('import os, sys, time; start = time.time(); time.sleep(1.5); '
            'print("saw", os.environ.get("CUDA_VISIBLE_DEVICES"), '
            'os.environ.get("XLA_PYTHON_CLIENT_PREALLOCATE"), start, time.time())')
   def probe_run(name):
-    return reproduce.Run(name, 'dtu', 'scan8', 3, 'freenerf', 'x.gin', str(tmp_path / name),
-                         (sys.executable, '-c', probe), (sys.executable, '-c', ''))
+    return reproduce_plan.Run(name, 'dtu', 'scan8', 3, 'freenerf', 'x.gin',
+                              str(tmp_path / name), (sys.executable, '-c', probe),
+                              (sys.executable, '-c', ''))
   def seen(run):
     with open(os.path.join(run.run_dir, run_status.LOG)) as f:
       log = f.read()
     gpu, preallocate, start, end = log.split('saw ')[1].split()[:4]
     return gpu, preallocate, float(start), float(end), log
   shared = [probe_run(f's{k}') for k in range(4)]
-  assert reproduce.run_all(shared, 2, lambda text: None, None, 2) == {
+  assert reproduce_runner.run_all(shared, 2, lambda text: None, None, 2) == {
       r.name: True for r in shared}
   facts = [seen(run) for run in shared]
   assert sorted(f[0] for f in facts) == ['0', '0', '1', '1']
@@ -217,7 +220,7 @@ def test_runs_per_gpu_shares_each_gpu_among_k_runs_at_once(tmp_path):
   assert all('XLA_PYTHON_CLIENT_PREALLOCATE=false ' in f[4] for f in facts)  # as logged
   assert max(f[2] for f in facts) < min(f[3] for f in facts)  # all four ran at once
   alone = [probe_run(f'a{k}') for k in range(2)]
-  assert reproduce.run_all(alone, 2, lambda text: None) == {r.name: True for r in alone}
+  assert reproduce_runner.run_all(alone, 2, lambda text: None) == {r.name: True for r in alone}
   assert sorted(seen(run)[:2] for run in alone) == [('0', 'None'), ('1', 'None')]
 
 
@@ -238,11 +241,11 @@ def test_runs_per_gpu_in_the_dry_run_and_its_bad_values(tmp_path, capsys):
 
 @pytest.mark.slow
 def test_stopping_leaves_an_interrupted_run_waiting(tmp_path):
-  run = reproduce.Run('slow', 'dtu', 'scan8', 3, 'freenerf', 'x.gin', str(tmp_path / 'slow'),
-                      (sys.executable, '-c', 'import time; time.sleep(60)'), ('true',))
+  run = reproduce_plan.Run('slow', 'dtu', 'scan8', 3, 'freenerf', 'x.gin', str(tmp_path / 'slow'),
+                           (sys.executable, '-c', 'import time; time.sleep(60)'), ('true',))
   stop = threading.Event()
   threading.Timer(1.0, stop.set).start()
-  assert reproduce.execute(run, None, stop, print) is None
+  assert reproduce_runner.execute(run, None, stop, print) is None
   state = run_status.read_state(run.run_dir)
   assert state.status == 'waiting'
   assert not os.path.exists(os.path.join(run.run_dir, run_status.FAILED))
@@ -251,12 +254,13 @@ def test_stopping_leaves_an_interrupted_run_waiting(tmp_path):
 def test_train_is_skipped_once_the_last_checkpoint_exists(tmp_path):
   fail = (sys.executable, '-c', 'import sys; sys.exit(3)')
   ok = (sys.executable, '-c', 'pass')
-  run = reproduce.Run('r', 'dtu', 'scan8', 3, 'freenerf', 'x.gin', str(tmp_path / 'r'), fail, ok,
-                      max_steps=5)
+  run = reproduce_plan.Run('r', 'dtu', 'scan8', 3, 'freenerf', 'x.gin', str(tmp_path / 'r'), fail,
+                           ok, max_steps=5)
   os.makedirs(os.path.join(run.run_dir, 'checkpoints', '4'))
-  assert reproduce.execute(run, None, threading.Event(), print) is False  # step 4 < 5: trains
+  # Step 4 < 5: it trains.
+  assert reproduce_runner.execute(run, None, threading.Event(), print) is False
   os.makedirs(os.path.join(run.run_dir, 'checkpoints', '5'))
-  assert reproduce.execute(run, None, threading.Event(), print) is True
+  assert reproduce_runner.execute(run, None, threading.Event(), print) is True
   with open(os.path.join(run.run_dir, run_status.LOG)) as f:
     assert 'train.py skipped: the checkpoint of step 5 is the last' in f.read()
 
@@ -299,3 +303,48 @@ def test_sigterm_stops_the_runner_and_its_train_process(tmp_path):
   assert not run_status.pid_alive(marker['child_pid'])
   assert not os.path.exists(marker_path)
   assert not os.path.exists(os.path.join(out, 'scan8_3_freenerf', run_status.FAILED))
+
+
+def test_the_json_writer_keeps_the_old_file_when_a_write_fails(tmp_path, monkeypatch):
+  """run_status.write_json, the one writer of the runners' JSON files: a value JSON cannot hold
+  or a failed write (a full disk) leaves the old file as it was, and no temporary file."""
+  path = str(tmp_path / 'state.json')
+  run_status.write_json(path, {'step': 1})
+  with pytest.raises(TypeError):
+    run_status.write_json(path, {'step': 2, 'bad': object()})  # fails after 'step' is encoded
+  def full_disk(fd):
+    raise OSError(28, 'No space left on device')
+  monkeypatch.setattr(run_status.os, 'fsync', full_disk)
+  with pytest.raises(OSError):
+    run_status.write_json(path, {'step': 3})
+  with open(path) as f:
+    assert json.load(f) == {'step': 1}
+  assert os.listdir(tmp_path) == ['state.json']
+
+
+def test_a_reader_never_sees_part_of_a_json_file(tmp_path):
+  """A reader polling the file while it is rewritten (a status call beside a runner) parses every
+  version whole."""
+  path = str(tmp_path / 'state.json')
+  versions = [{'rows': [k] * 20000} for k in range(2)]
+  run_status.write_json(path, versions[0])
+  done, seen, broken = threading.Event(), [], []
+
+  def read():
+    while not done.is_set():
+      with open(path) as f:
+        text = f.read()
+      try:
+        seen.append(json.loads(text)['rows'][-1])
+      except ValueError:  # a partial or empty file
+        broken.append(len(text))
+
+  reader = threading.Thread(target=read)
+  reader.start()
+  for k in range(5000):  # until the reader has read the file 100 times
+    run_status.write_json(path, versions[k % 2])
+    if len(seen) + len(broken) >= 100:
+      break
+  done.set()
+  reader.join()
+  assert len(seen) + len(broken) >= 100 and not broken

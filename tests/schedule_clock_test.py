@@ -16,6 +16,7 @@ from internal.data.synthetic import writers
 from internal.geometry.rays import Batch, Rays
 from internal.run import experiment
 from internal.run import train_clock
+from internal.run import train_settings
 from internal.run import train_utils
 from tests.helpers import tiny_runs
 
@@ -77,10 +78,11 @@ def test_the_step_reads_its_schedules_at_the_given_position():
   by_time_state, by_time = step(state, batch, None, np.int32(800))
   assert int(by_step_state.step) == int(by_time_state.step) == 1  # one update either way
   assert int(by_step['schedule_step']) == 1 and int(by_time['schedule_step']) == 800
-  assert float(by_time['learning_rate']) == pytest.approx(float(train_utils.learning_rate(config,
-                                                                                          800)))
+  settings = train_settings.TrainSettings.from_config(config)
+  assert float(by_time['learning_rate']) == pytest.approx(
+      float(schedules.learning_rate_at(800, settings.lr)))
   assert float(by_time['freq_reg_front']) == pytest.approx(
-      float(freq_reg.frequency_front(config, 800)))
+      float(freq_reg.frequency_front(800, settings.masks)))
   assert float(by_time['point_mask_mean']) > float(by_step['point_mask_mean'])  # more visible
 
 
@@ -115,7 +117,9 @@ def test_a_run_on_the_clock_ends_at_the_budget_with_every_schedule_finished(tmp_
   assert list(positions.values()) == sorted(positions.values())
   assert positions[final] > 0.8 * 400  # the last update reads (close to) the schedules' end
   for step in (1, final):  # the learning rate of the position, not of the update's own step
-    assert rates[step] == pytest.approx(float(train_utils.learning_rate(config, positions[step])))
+    lr = schedules.learning_rate_at(positions[step],
+                                    train_settings.TrainSettings.from_config(config).lr)
+    assert rates[step] == pytest.approx(float(lr))
   record = train_clock.record_for(config.checkpoint_dir, final)
   assert record['train_seconds'] >= 3.0
   # A second call has nothing left to train: the budget is spent.

@@ -10,6 +10,7 @@ import sys
 import pytest
 
 from internal.core import errors
+from internal.experiments import reproduce_plan
 from internal.experiments import run_status
 from internal.experiments import slurm
 from scripts import reproduce
@@ -188,10 +189,10 @@ def test_a_task_runs_a_run_of_the_saved_plan_only(tmp_path):
 
 def _stand_in(out, name):
   """A Run of the Blender config whose train.py and eval.py are stand-ins that print its name."""
-  config = os.path.join(reproduce.CONFIG_DIR, 'blender_8_freenerf.gin')
+  config = os.path.join(reproduce_plan.CONFIG_DIR, 'blender_8_freenerf.gin')
   command = (sys.executable, '-c', f'print("ran {name}")')
-  return reproduce.Run(name, 'blender', 'spheres', 8, 'freenerf', config,
-                       os.path.join(out, name), command, command)
+  return reproduce_plan.Run(name, 'blender', 'spheres', 8, 'freenerf', config,
+                            os.path.join(out, name), command, command)
 
 
 def test_a_task_runs_its_run_only_and_the_last_one_writes_the_tables(tmp_path, capsys):

@@ -9,6 +9,7 @@ import os
 import numpy as np
 import pytest
 
+from internal.experiments import run_status
 from internal.experiments.study import plan
 from internal.experiments.study import report_data
 from internal.experiments.study import run as study_run
@@ -145,16 +146,16 @@ def test_status_names_the_run_in_progress_and_the_time_to_go(tmp_path):
   out = str(tmp_path)
   assert study_run.progress_text(out) == f'{out}: no study has started there.'
   path = os.path.join(out, 'progress.json')
-  study_run.write_json(path, {'runs_done': 0, 'runs_total': 6, 'last_run': None,
-                              'current_run': 'dtu_3v_mipnerf_base', 'elapsed_seconds': 30.0})
+  run_status.write_json(path, {'runs_done': 0, 'runs_total': 6, 'last_run': None,
+                               'current_run': 'dtu_3v_mipnerf_base', 'elapsed_seconds': 30.0})
   assert study_run.progress_text(out) == (
       f'{out}: 0/6 runs done, now training dtu_3v_mipnerf_base, 0.5 min so far.')
-  study_run.write_json(path, {'runs_done': 2, 'runs_total': 6, 'last_run': 'b',
-                              'current_run': 'c', 'elapsed_seconds': 1200.0})
+  run_status.write_json(path, {'runs_done': 2, 'runs_total': 6, 'last_run': 'b',
+                               'current_run': 'c', 'elapsed_seconds': 1200.0})
   assert study_run.progress_text(out) == (
       f'{out}: 2/6 runs done (last: b), now training c, 20.0 min so far, about 40 min to go.')
   # A later start (say --only other parts) counts its own runs against its own time.
-  study_run.write_json(path, {'runs_done': 1, 'runs_total': 3, 'last_run': 'd',
-                              'current_run': 'e', 'elapsed_seconds': 7200.0,
-                              'invocation_seconds': 1080.0})
+  run_status.write_json(path, {'runs_done': 1, 'runs_total': 3, 'last_run': 'd',
+                               'current_run': 'e', 'elapsed_seconds': 7200.0,
+                               'invocation_seconds': 1080.0})
   assert study_run.progress_text(out).endswith('120.0 min so far, about 36 min to go.')

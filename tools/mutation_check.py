@@ -10,7 +10,6 @@ own test files alone first, so a killed bug costs seconds and a surviving one th
 suite. Writes a Markdown table (default benchmarks/results/mutation_check.md) and exits 1 when
 any bug survives. A development tool: nothing in the project imports it.
 """
-import argparse
 import os
 import shutil
 import subprocess
@@ -18,14 +17,14 @@ import sys
 import tempfile
 import time
 
+from internal.run import cli
 from tools.mutations import MUTATIONS
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 
 def make_parser():
-  parser = argparse.ArgumentParser(prog='python -m tools.mutation_check', description=__doc__,
-                                   formatter_class=argparse.RawDescriptionHelpFormatter)
+  parser = cli.parser('python -m tools.mutation_check', __doc__)
   parser.add_argument('--only', nargs='+', default=None, help='mutation names to run')
   parser.add_argument('--out', default=os.path.join(ROOT, 'benchmarks', 'results',
                                                     'mutation_check.md'),
@@ -105,6 +104,7 @@ def markdown(rows, commit):
   return '\n'.join(lines) + '\n'
 
 
+@cli.main
 def main(argv=None):
   args = make_parser().parse_args(argv)
   mutations = [m for m in MUTATIONS if args.only is None or m.name in args.only]

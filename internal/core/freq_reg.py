@@ -24,9 +24,13 @@ masks are clipped to [1e-8, 1 - 1e-8] (the upper clip rounds to 1.0 in float32, 
 release; the same clip for all of them so that they compare on equal footing); from t >= T on
 they are all ones. The raw input (band id -1) is always visible.
 Everything is jnp on a traced `step`, so the mask changes every step without recompiling.
-`frequency_masks` reads a Config and a model's band layout; the training step and the renderers
-both take their masks from it.
+`frequency_masks` reads a `MaskSchedule` (numbers; the run layer's train_settings makes it from a
+Config) and a model's band layout; the training step and the renderers both take their masks from
+it. Every function takes the step first.
 """
+import dataclasses
+from typing import Optional
+
 import numpy as np
 import jax.numpy as jnp
 
@@ -132,32 +136,45 @@ def encoding_mask(step, end_step, band_ids, mode='paper', fixed_ratio=None):
   raise ValueError(f'Unknown freq_reg_mode {mode!r}; use one of {MODES}.')
 
 
-def frequency_reg_end(config):
-  """T_reg in steps, from the config's step count or ratio."""
-  return regularization_end(config.max_steps, config.freq_reg_end_steps, config.freq_reg_end_ratio)
+@dataclasses.dataclass(frozen=True)
+class MaskSchedule:
+  """The frequency schedule of a run, as python numbers (static in the jitted step).
+
+  Attributes:
+    enabled: False for all-ones masks (no frequency regularization).
+    mode: one of MODES.
+    end_step: python int T (`regularization_end`), the step from which the mask is all ones.
+    fixed_ratio: for 'fixed', the visible fraction of the encoding's dims.
+  """
+  enabled: bool = False
+  mode: str = 'paper'
+  end_step: int = 0
+  fixed_ratio: Optional[float] = None
 
 
-def frequency_front(config, step):
-  """Fraction of the frequency schedule done at `step` (1 when freq_reg is off), for logging."""
-  if not config.freq_reg or config.freq_reg_mode == 'fixed':
+def frequency_front(step, schedule):
+  """Fraction of the frequency schedule done at `step` (1 when off or 'fixed'), for logging."""
+  if not schedule.enabled or schedule.mode == 'fixed':
     return jnp.ones((), jnp.float32)
-  return jnp.clip(jnp.asarray(step, jnp.float32) / max(frequency_reg_end(config), 1), 0.0, 1.0)
+  return jnp.clip(jnp.asarray(step, jnp.float32) / max(schedule.end_step, 1), 0.0, 1.0)
 
 
-def frequency_masks(config, model, step):
-  """Point and view-direction masks of a model at training `step` (all ones when freq_reg is off).
+def frequency_masks(step, point_band_ids, view_band_ids, schedule):
+  """Point and view-direction masks at training `step` (all ones when the schedule is off).
 
   Args:
-    config: a Config.
-    model: the MipNerfModel or NerfModel (for its encodings' band layout).
     step: scalar, python int or traced.
+    point_band_ids: [D_point] int, the band of every dim of the point encoding (-1 for the raw
+      input; a model's `point_band_ids()`).
+    view_band_ids: [D_view] int, the same for the view-direction encoding.
+    schedule: a MaskSchedule.
 
   Returns:
     (point_mask [D_point], view_mask [D_view]) float32.
   """
-  point_ids, view_ids = np.asarray(model.point_band_ids()), np.asarray(model.view_band_ids())
-  if not config.freq_reg:
+  point_ids, view_ids = np.asarray(point_band_ids), np.asarray(view_band_ids)
+  if not schedule.enabled:
     return jnp.ones(point_ids.shape, jnp.float32), jnp.ones(view_ids.shape, jnp.float32)
-  end = frequency_reg_end(config)
-  make = lambda ids: encoding_mask(step, end, ids, config.freq_reg_mode, config.freq_reg_fixed_ratio)
+  make = lambda ids: encoding_mask(step, schedule.end_step, ids, schedule.mode,
+                                   schedule.fixed_ratio)
   return make(point_ids), make(view_ids)

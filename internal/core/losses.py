@@ -27,6 +27,11 @@ def color_loss(rgb, target, lossmult, reduction='sum_channels'):
   return loss if reduction == 'sum_channels' else loss / rgb.shape[-1]
 
 
+def level_weights(num_levels, coarse_mult):
+  """Loss weight of each level: `coarse_mult` for all but the last, 1 for the last."""
+  return [coarse_mult] * (num_levels - 1) + [1.0]
+
+
 def per_channel_mse(loss, reduction, num_channels=3):
   """The per-channel MSE that a `color_loss` value with `reduction` stands for (for PSNR)."""
   return loss / num_channels if reduction == 'sum_channels' else loss

@@ -1,5 +1,10 @@
 """Step schedules: mip-NeRF / RegNeRF's log-linear learning rate with a reverse-cosine warm-up,
-NeRF's exponential decay, and a log-linear loss-weight anneal (RegNeRF's depth smoothness)."""
+NeRF's exponential decay, linear and log-linear loss-weight anneals (RegNeRF's depth smoothness),
+and RegNeRF's near/far anneal. Every schedule takes the step first; python numbers stay static in
+a jitted step, the step may be traced."""
+import dataclasses
+from typing import Optional
+
 import jax.numpy as jnp
 
 from internal.core import math_utils
@@ -59,8 +64,54 @@ def log_linear_anneal(step, start, end, num_steps):
   return math_utils.log_lerp(progress, start, end)
 
 
-# Config.lr_schedule: learning_rate or exponential_decay.
+def linear_anneal(step, start, end, num_steps):
+  """A loss weight that moves linearly from `start` (step 0) to `end` (from num_steps on; the
+  release's compute_tvnorm_weight), or the constant `start` when `end` is None. Scalar float32."""
+  if end is None:
+    return jnp.asarray(start, jnp.float32)
+  progress = jnp.clip(jnp.asarray(step, jnp.float32) / max(num_steps, 1), 0.0, 1.0)
+  return start * (1.0 - progress) + progress * end
+
+
+def near_far_fraction(step, num_steps, start_fraction):
+  """RegNeRF's sample-space annealing (the release's rule): the kept fraction
+  f + (1 - f) min(step / N, 1) of every ray's [near, far], f = start_fraction, N = num_steps;
+  1 when N is 0. Scalar float32."""
+  if num_steps <= 0:
+    return jnp.ones((), jnp.float32)
+  progress = jnp.minimum(jnp.asarray(step, jnp.float32) / num_steps, 1.0)
+  return start_fraction + (1.0 - start_fraction) * progress
+
+
+# LrSchedule.kind (Config.lr_schedule): learning_rate or exponential_decay.
 LR_SCHEDULES = ('log_linear', 'exponential')
+
+
+@dataclasses.dataclass(frozen=True)
+class LrSchedule:
+  """A learning-rate schedule as python numbers: `kind` (one of LR_SCHEDULES) and the arguments
+  of `learning_rate` ('log_linear') or `exponential_decay` ('exponential')."""
+  kind: str
+  lr_init: float
+  lr_final: float
+  max_steps: int
+  lr_delay_steps: int = 0
+  lr_delay_mult: float = 1.0
+  lr_decay_rate: Optional[float] = None
+  lr_decay_steps: Optional[int] = None
+
+
+def learning_rate_at(step, schedule):
+  """The learning rate of an LrSchedule at `step` (traced or python); scalar float32."""
+  if schedule.kind == 'log_linear':
+    return learning_rate(step, schedule.lr_init, schedule.lr_final, schedule.max_steps,
+                         schedule.lr_delay_steps, schedule.lr_delay_mult)
+  if schedule.kind == 'exponential':
+    return exponential_decay(step, schedule.lr_init, schedule.lr_decay_rate,
+                             schedule.lr_decay_steps, schedule.lr_delay_steps,
+                             schedule.lr_delay_mult)
+  raise ValueError(f'Config.lr_schedule = {schedule.kind!r} is unknown; use one of '
+                   f'{LR_SCHEDULES}.')
 SCHEDULE_CLOCKS = ('steps', 'seconds')  # What the schedules follow (Config.schedule_clock).
 
 

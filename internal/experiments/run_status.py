@@ -57,6 +57,35 @@ def read_json(path):
     return None
 
 
+def write_text(path, text):
+  """Writes `text` to `path` through a temporary file in the same folder, fsynced, then
+  os.replace: a reader (another runner, --status, a Slurm task) sees the old file or the new one,
+  never part of one, and a failed write (a full disk) leaves the old file as it was.
+
+  The fsync makes the new content durable before the rename: without it a crash soon after could
+  leave an empty file under the real name (delayed allocation), which the study reads strictly
+  and the Slurm tasks read their plan from; the files written here are small and written a few
+  times per run, never per step.
+  """
+  tmp = f'{path}.tmp{os.getpid()}'
+  try:
+    with open(tmp, 'w') as f:
+      f.write(text)
+      f.flush()
+      os.fsync(f.fileno())
+    os.replace(tmp, path)
+  except BaseException:
+    if os.path.exists(tmp):
+      os.remove(tmp)
+    raise
+
+
+def write_json(path, data, indent=1):
+  """Writes `data` as JSON with `write_text`; a value JSON cannot hold raises (TypeError,
+  ValueError) before anything is written."""
+  write_text(path, json.dumps(data, indent=indent))
+
+
 def pid_alive(pid):
   try:
     os.kill(int(pid), 0)

@@ -17,7 +17,6 @@ OUT must be on a file system the compute nodes share with the submitting host.
 """
 import dataclasses
 import fcntl
-import json
 import os
 import re
 import shlex
@@ -257,18 +256,11 @@ def running(tasks):
   return sum(task.state in RUNNING_STATES for task in tasks.values())
 
 
-def _write(path, text):
-  """Writes through a temporary file, so a reader never sees half of it."""
-  with open(path + '.tmp', 'w') as f:
-    f.write(text)
-  os.replace(path + '.tmp', path)
-
-
 def write_script(out, text):
   """Writes the next submission's script, OUT/slurm/reproduce_<n>.sbatch; its path."""
   os.makedirs(slurm_dir(out), exist_ok=True)
   path = os.path.join(slurm_dir(out), f'reproduce_{len(load_jobs(out)) + 1}.sbatch')
-  _write(path, text)
+  run_status.write_text(path, text)
   return path
 
 
@@ -281,7 +273,7 @@ def submit(out, script, names):
   job_id = parse_job_id(text)
   jobs = load_jobs(out) + [{'job_id': job_id, 'script': script, 'runs': list(names),
                             'submitted': time.time()}]
-  _write(os.path.join(slurm_dir(out), JOBS_FILE), json.dumps(jobs, indent=1))
+  run_status.write_json(os.path.join(slurm_dir(out), JOBS_FILE), jobs)
   return job_id
 
 

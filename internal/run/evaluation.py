@@ -6,6 +6,7 @@ the latest checkpoint and train.py at the training times of Config.eval_at_train
 import csv
 import glob
 import json
+import logging
 import math
 import os
 import time
@@ -27,6 +28,8 @@ from internal.data import views as views_lib
 from internal.run import experiment
 from internal.run import render_utils
 from internal.run import train_clock
+
+log = logging.getLogger(__name__)
 
 # A pixel is a floater when its rendered depth is in front of the true surface by more than
 # this fraction of the ray's [near, far].
@@ -307,7 +310,7 @@ def evaluate(config, force=False):
   step = int(state.step)
   record = train_clock.record_for(config.checkpoint_dir, step)
   if record is None:
-    print(f'note: {config.checkpoint_dir} has no train_clock.json record for step {step}; '
-          'the metrics carry no training time.')
+    log.info(f'note: {config.checkpoint_dir} has no train_clock.json record for step {step}; '
+             'the metrics carry no training time.')
   with experiment.matmul_precision(config):
     return evaluator(state.params, step, record)

@@ -2,10 +2,9 @@
 
 Flags -> Config -> dataset views -> model -> TrainState (fresh or restored) -> jitted functions.
 """
-import argparse
 import dataclasses
+import logging
 import os
-import sys
 
 import jax
 
@@ -25,7 +24,10 @@ from internal.data.synthetic import writers as synthetic_writers
 from internal.data import views as views_lib
 from internal.geometry import random_poses
 from internal.run import checkpoints
+from internal.run import cli
 from internal.run import train_utils
+
+log = logging.getLogger(__name__)
 
 
 
@@ -58,27 +60,28 @@ LOADERS = {'blender': _blender, 'dtu': _dtu, 'llff': _llff}
 
 
 def parse_flags(description, argv=None, extra_flags=None, require_checkpoint_dir=True,
-                require_data=True):
+                require_data=True, prog=None):
   """Parses --gin_configs / --gin_bindings (plus script flags), loads and validates the Config.
 
   `description` (a script's docstring) is shown whole by --help. Nothing is written or compiled
   here. Raises ConfigError naming the first bad setting (see `validate`); argparse exits by
   itself on unknown flags and after --help.
   """
-  args = flag_parser(description, extra_flags).parse_args(argv)
+  args = flag_parser(description, extra_flags, prog).parse_args(argv)
   config = configs.load_config(args.gin_configs, args.gin_bindings)
   validate(config, require_checkpoint_dir, require_data)
   return args, config
 
 
-def flag_parser(description, extra_flags=None):
-  """The parser of a script's flags: --gin_configs, --gin_bindings and `extra_flags(parser)`.
+def flag_parser(description, extra_flags=None, prog=None):
+  """The parser of a script's flags (cli.parser): --gin_configs, --gin_bindings and
+  `extra_flags(parser)`.
 
   Flags are spelled with underscores and each has a help text; --help prints `description` as
-  written (paragraphs and the indented example commands kept).
+  written (paragraphs and the indented example commands kept). `prog` is the script's name
+  ('train.py'; None: argparse's, the program's file name).
   """
-  parser = argparse.ArgumentParser(description=description,
-                                   formatter_class=argparse.RawDescriptionHelpFormatter)
+  parser = cli.parser(prog, description)
   parser.add_argument('--gin_configs', nargs='+', action='extend', default=[], metavar='FILE',
                       help='gin files, applied in order')
   parser.add_argument('--gin_bindings', nargs='+', action='extend', default=[], metavar='BINDING',
@@ -155,8 +158,8 @@ def ensure_synthetic_scene(config):
     kwargs = {'scan': config.dtu_scan}
   elif config.dataset_loader == 'llff':
     kwargs = {'factors': (config.factor,)}
-  print(f'Generating synthetic scene {config.synthetic_scene!r} at {config.synthetic_res}px '
-        f'into {root} ...')
+  log.info(f'Generating synthetic scene {config.synthetic_scene!r} at {config.synthetic_res}px '
+           f'into {root} ...')
   synthetic_writers.write_scene(synthetic_scenes.get_scene(config.synthetic_scene), root,
                                 config.synthetic_res, fmt=config.dataset_loader, **kwargs)
 
@@ -199,8 +202,8 @@ def fresh_state(model, config, views):
 
 
 def warn(message):
-  """A warning line on stderr (what the scripts print besides their results)."""
-  print(f'warning: {message}', file=sys.stderr, flush=True)
+  """Logs a `warning: ...` line (on stderr in the commands, internal/run/cli.py)."""
+  log.warning(f'warning: {message}')
 
 
 def restore_latest(checkpointer, template, config, quarantine=False):

@@ -6,9 +6,11 @@ import numpy as np
 import tqdm
 
 from internal.core import freq_reg
+from internal.core import models
 from internal.core import parallel
 from internal.core import rendering
 from internal.data import views as views_lib
+from internal.run import train_settings
 
 # Per-ray outputs kept when rendering images; per-sample arrays are dropped inside the jit.
 IMAGE_KEYS = ('rgb', 'acc', 'distance', 'distance_median', 'normals')
@@ -30,8 +32,11 @@ def make_render_fn(model, config, compute_normals=False, mesh=None, near_fractio
   whose levels output t_vals) the outputs add 'near_weight': the last level's weight in the
   first fraction f of the coarse level's [near, far] (see rendering.near_weight).
   """
+  mask_schedule = train_settings.mask_schedule(config)
+  band_ids = models.point_and_view_band_ids(model)
+
   def render(params, step, rays):
-    point_mask, view_mask = freq_reg.frequency_masks(config, model, step)
+    point_mask, view_mask = freq_reg.frequency_masks(step, *band_ids, mask_schedule)
     outputs = model.apply({'params': params}, jax.random.key(0), rays, randomized=False,
                           white_background=config.white_background, point_mask=point_mask,
                           view_mask=view_mask, compute_normals=compute_normals)

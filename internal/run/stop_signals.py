@@ -7,13 +7,14 @@ Schedulers send SIGTERM some time before they kill a job, and Ctrl-C sends SIGIN
 checkpoint written after it is never abandoned halfway. Further signals are ignored until the
 checkpoint is written (SIGKILL still ends the process; the previous checkpoint stays intact).
 """
+import logging
 import signal
-import sys
 import threading
 
 from internal.core.errors import Interrupted
 
 SIGNALS = (signal.SIGTERM, signal.SIGINT)
+log = logging.getLogger(__name__)
 
 
 def name(signum):
@@ -39,8 +40,8 @@ class StopSignals:
     if self.signum is None:
       self.signum = signum
     else:
-      print(f'note: {name(signum)} again: still writing the checkpoint (SIGKILL aborts it; the '
-            'previous checkpoint stays intact)', file=sys.stderr, flush=True)
+      log.warning(f'note: {name(signum)} again: still writing the checkpoint (SIGKILL aborts it; '
+                  'the previous checkpoint stays intact)')
 
   def __enter__(self):
     if threading.current_thread() is threading.main_thread():

@@ -3,6 +3,12 @@
 Everything that depends on the step (frequency masks, learning rate, loss weights, the annealed
 near/far of the rays, the random patches) is computed inside the step from `state.step`, so the
 step compiles once.
+
+Only the two entry points, `create_train_state` and `make_train_step`, take a Config; they turn
+it into a `train_settings.TrainSettings` (numbers) at once, and every piece of the step takes that
+object or one of its parts. Argument order: the model, the state, the step and the arrays first,
+the settings (the object, a part or its numbers) last, optional arguments after them; the
+schedules of core take the step first too.
 """
 from typing import Any, Callable, Dict
 
@@ -13,8 +19,10 @@ import optax
 
 from internal.core import freq_reg
 from internal.core import losses
+from internal.core import models
 from internal.core import schedules
 from internal.geometry import random_poses
+from internal.run.train_settings import TrainSettings
 
 
 @flax.struct.dataclass
@@ -37,25 +45,29 @@ class TrainState:
   consecutive_skips: jnp.ndarray
 
 
-def make_optimizer(config):
-  """Adam without a learning rate (it is applied per step from the schedule)."""
-  return optax.scale_by_adam(b1=config.adam_beta1, b2=config.adam_beta2, eps=config.adam_eps)
+def make_optimizer(settings):
+  """Adam of a TrainSettings, without a learning rate (it is applied per step from the
+  schedule)."""
+  return optax.scale_by_adam(b1=settings.adam_beta1, b2=settings.adam_beta2,
+                             eps=settings.adam_eps)
 
 
-def init_params(model, config, rng, example_rays):
+def init_params(model, rng, example_rays, settings):
   """Initializes model parameters from a few example rays."""
-  point_mask, view_mask = freq_reg.frequency_masks(config, model, 1)
+  point_mask, view_mask = freq_reg.frequency_masks(1, *models.point_and_view_band_ids(model),
+                                                   settings.masks)
   variables = model.init(rng, rng, example_rays, randomized=False,
-                         white_background=config.white_background,
+                         white_background=settings.white_background,
                          point_mask=point_mask, view_mask=view_mask)
   return variables['params']
 
 
 def create_train_state(model, config, example_rays):
   """A fresh TrainState (step 0) seeded by config.seed."""
-  params = init_params(model, config, jax.random.key(config.seed), example_rays)
+  settings = TrainSettings.from_config(config)
+  params = init_params(model, jax.random.key(settings.seed), example_rays, settings)
   return TrainState(step=jnp.zeros((), jnp.int32), params=params,
-                    opt_state=make_optimizer(config).init(params),
+                    opt_state=make_optimizer(settings).init(params),
                     skipped_updates=jnp.zeros((), jnp.int32),
                     consecutive_skips=jnp.zeros((), jnp.int32))
 
@@ -97,30 +109,6 @@ def clip_gradients(grads, max_val, max_norm):
                  'grad_norm_clipped': _tree_norm(grads)}
 
 
-def learning_rate(config, step):
-  """The learning rate of Config.lr_schedule at `step` (traced or python)."""
-  if config.lr_schedule == 'log_linear':
-    return schedules.learning_rate(step, config.lr_init, config.lr_final, config.max_steps,
-                                   config.lr_delay_steps, config.lr_delay_mult)
-  if config.lr_schedule == 'exponential':
-    return schedules.exponential_decay(step, config.lr_init, config.lr_decay_rate,
-                                       config.lr_decay_steps, config.lr_delay_steps,
-                                       config.lr_delay_mult)
-  raise ValueError(f'Config.lr_schedule = {config.lr_schedule!r} is unknown; use one of '
-                   f'{schedules.LR_SCHEDULES}.')
-
-
-def near_far_fraction(config, step):
-  """RegNeRF's sample-space annealing (the release's rule): the kept fraction
-  f + (1 - f) min(step / N, 1) of every ray's [near, far], f = Config.anneal_near_far_fraction,
-  N = Config.anneal_near_far_steps; 1 when N is 0."""
-  if config.anneal_near_far_steps <= 0:
-    return jnp.ones((), jnp.float32)
-  progress = jnp.minimum(jnp.asarray(step, jnp.float32) / config.anneal_near_far_steps, 1.0)
-  start = config.anneal_near_far_fraction
-  return start + (1.0 - start) * progress
-
-
 def anneal_rays(rays, fraction, mid=0.5):
   """Rays with [near, far] shrunk by `fraction` towards the point near + mid (far - near)
   (RegNeRF: mid 0.5 for DTU, 1.0, the far end, for LLFF); unchanged at fraction 1."""
@@ -130,40 +118,26 @@ def anneal_rays(rays, fraction, mid=0.5):
                       far=jnp.where(full, rays.far, centre + fraction * (rays.far - centre)))
 
 
-def depth_tv_weight(config, step):
-  """Weight of the depth smoothness loss at `step`: linear from depth_tv_mult to
-  depth_tv_mult_final over depth_tv_anneal_steps (the release's compute_tvnorm_weight), or the
-  constant depth_tv_mult."""
-  if config.depth_tv_mult_final is None:
-    return jnp.asarray(config.depth_tv_mult, jnp.float32)
-  progress = jnp.clip(jnp.asarray(step, jnp.float32) / max(config.depth_tv_anneal_steps, 1),
-                      0.0, 1.0)
-  return config.depth_tv_mult * (1.0 - progress) + progress * config.depth_tv_mult_final
-
-
-def level_weights(num_levels, config):
-  """Loss weight of each level: coarse_loss_mult for all but the last, 1 for the last."""
-  return [config.coarse_loss_mult] * (num_levels - 1) + [1.0]
-
-
-def _compute_losses(outputs, batch, config):
-  """Weighted total loss and its parts, from the per-level outputs of the model."""
-  reduction = config.color_loss_reduction
+def _compute_losses(outputs, batch, weights):
+  """Weighted total loss and its parts, from the per-level outputs of the model and the
+  train_settings.LossWeights."""
+  reduction = weights.color_reduction
   per_level = [losses.color_loss(out['rgb'], batch.rgb, batch.rays.lossmult, reduction)
                for out in outputs]
-  color = sum(w * loss for w, loss in zip(level_weights(len(per_level), config), per_level))
+  level_weights = losses.level_weights(len(per_level), weights.coarse_mult)
+  color = sum(w * loss for w, loss in zip(level_weights, per_level))
   last = outputs[-1]
-  occ = losses.occlusion_loss(last['density'], last['sample_rgb'], config.occ_reg_range,
-                              config.occ_wb_prior, config.occ_wb_range)
-  total = color + config.occ_reg_mult * occ
-  stats = {'loss_color': color, 'loss_occ': occ, 'loss_occ_weighted': config.occ_reg_mult * occ}
-  if config.distortion_mult > 0:
+  occ = losses.occlusion_loss(last['density'], last['sample_rgb'], weights.occ_range,
+                              weights.occ_wb_prior, weights.occ_wb_range)
+  total = color + weights.occ_mult * occ
+  stats = {'loss_color': color, 'loss_occ': occ, 'loss_occ_weighted': weights.occ_mult * occ}
+  if weights.distortion_mult > 0:
     near, far = batch.rays.near, batch.rays.far
     s_vals = (last['t_vals'] - near) / jnp.maximum(far - near, 1e-10)
     distortion = losses.distortion_loss(s_vals, last['weights'])
-    total = total + config.distortion_mult * distortion
+    total = total + weights.distortion_mult * distortion
     stats.update(loss_distortion=distortion,
-                 loss_distortion_weighted=config.distortion_mult * distortion)
+                 loss_distortion_weighted=weights.distortion_mult * distortion)
   stats['loss'] = total
   for level, loss in enumerate(per_level):
     mse = losses.per_channel_mse(loss, reduction)  # PSNR per channel whatever the loss scale
@@ -172,20 +146,21 @@ def _compute_losses(outputs, batch, config):
   return total, stats
 
 
-def _depth_tv(patch_outputs, num_patches, tv_mult, config):
+def _depth_tv(patch_outputs, num_patches, tv_mult, coarse_mult, depth_tv):
   """RegNeRF's depth smoothness of the patch renders: the mean of `losses.depth_tv_map` per level,
   weighted as the release does: tv_mult (the annealed weight) for the last level, only
-  coarse_loss_mult for the others. Returns (weighted total, last level's unweighted loss)."""
-  p = config.patch_size
+  `coarse_mult` (LossWeights.coarse_mult) for the others; `depth_tv` a train_settings.DepthTv.
+  Returns (weighted total, last level's unweighted loss)."""
+  p = depth_tv.patch_size
   per_level = []
   for out in patch_outputs:
     depth = out['distance'].reshape(num_patches, p, p)
     weighting = None
-    if config.depth_tv_acc_weight is not None:
+    if depth_tv.acc_weight is not None:
       acc = jax.lax.stop_gradient(out['acc'].reshape(num_patches, p, p))
-      weighting = acc[:, :-1, :-1] * config.depth_tv_acc_weight
-    per_level.append(jnp.mean(losses.depth_tv_map(depth, weighting, config.depth_tv_type)))
-  total = tv_mult * per_level[-1] + config.coarse_loss_mult * sum(per_level[:-1])
+      weighting = acc[:, :-1, :-1] * depth_tv.acc_weight
+    per_level.append(jnp.mean(losses.depth_tv_map(depth, weighting, depth_tv.kind)))
+  total = tv_mult * per_level[-1] + coarse_mult * sum(per_level[:-1])
   return total, per_level[-1]
 
 
@@ -239,25 +214,26 @@ def guarded_update(state, step, grads, optimizer, lr, skip_nonfinite):
                     consecutive_skips=(state.consecutive_skips + 1) * skipped), finite
 
 
-def _patch_rays(key, patch_camera, pose_pool, config):
-  """RegNeRF's random patches of one step: Config.patch_batch_size patches of
-  Config.patch_size^2 pixels seen from poses of `pose_pool` [M, 4, 4], as flat rays [N, ...]."""
+def _patch_rays(key, patch_camera, pose_pool, depth_tv):
+  """RegNeRF's random patches of one step: DepthTv.patch_batch_size patches of
+  DepthTv.patch_size^2 pixels seen from poses of `pose_pool` [M, 4, 4], as flat rays [N, ...]."""
   if pose_pool is None:
     raise ValueError('Config.depth_tv_mult > 0: pass the train step a pose_pool '
                      '(random_poses.pose_pool) as its third argument.')
-  patches = random_poses.sample_patches(key, patch_camera, pose_pool, config.patch_batch_size,
-                                        config.patch_size)[0]
+  patches = random_poses.sample_patches(key, patch_camera, pose_pool, depth_tv.patch_batch_size,
+                                        depth_tv.patch_size)[0]
   return jax.tree_util.tree_map(lambda x: x.reshape((-1, x.shape[-1])), patches)
 
 
-def make_loss_fn(model, config, key, batch, masks, patch_rays=None, tv_mult=None):
+def make_loss_fn(model, key, batch, masks, settings, patch_rays=None, tv_mult=None):
   """The loss of one micro-batch as a function of the parameters: `params -> (loss, stats)`.
 
   Args:
-    model, config: the model and its Config.
+    model: the model.
     key: the PRNG key of the model's random sampling.
     batch: a Batch (rays already annealed).
     masks: (point_mask [D_point], view_mask [D_view]).
+    settings: the TrainSettings.
     patch_rays: None, or RegNeRF's patch rays [P * S^2, ...]; they are rendered in the same
       forward pass, after the batch's rays, and scored by the depth smoothness loss.
     tv_mult: the depth smoothness weight of this step (with `patch_rays`).
@@ -270,14 +246,14 @@ def make_loss_fn(model, config, key, batch, masks, patch_rays=None, tv_mult=None
 
   def loss_fn(params):
     outputs = model.apply({'params': params}, key, rays, randomized=True,
-                          white_background=config.white_background,
+                          white_background=settings.white_background,
                           point_mask=point_mask, view_mask=view_mask)
     if patch_rays is None:
-      return _compute_losses(outputs, batch, config)
+      return _compute_losses(outputs, batch, settings.losses)
     split = lambda part: [jax.tree_util.tree_map(part, out) for out in outputs]
-    total, stats = _compute_losses(split(lambda x: x[:num_rays]), batch, config)
-    tv_total, tv = _depth_tv(split(lambda x: x[num_rays:]), config.patch_batch_size, tv_mult,
-                             config)
+    total, stats = _compute_losses(split(lambda x: x[:num_rays]), batch, settings.losses)
+    tv_total, tv = _depth_tv(split(lambda x: x[num_rays:]), settings.depth_tv.patch_batch_size,
+                             tv_mult, settings.losses.coarse_mult, settings.depth_tv)
     total = total + tv_total
     stats.update(loss=total, loss_depth_tv=tv, loss_depth_tv_weighted=tv_total,
                  depth_tv_mult=tv_mult)
@@ -292,15 +268,15 @@ def _psnr_of_mean_mse(stats):
   return stats
 
 
-def apply_update(state, step, schedule_step, grads, optimizer, config):
+def apply_update(state, step, schedule_step, grads, optimizer, settings):
   """Clips `grads` (`clip_gradients`) and applies the guarded Adam step (`guarded_update`) as
-  update `step` at the learning rate of `schedule_step`. Returns (new TrainState, stats of the
-  gradient and the update)."""
+  update `step` at the learning rate of `schedule_step` (TrainSettings `settings`). Returns (new
+  TrainState, stats of the gradient and the update)."""
   raw_norm = _tree_norm(grads)
-  clipped, stats = clip_gradients(grads, config.grad_max_val, config.grad_max_norm)
-  lr = learning_rate(config, schedule_step)
+  clipped, stats = clip_gradients(grads, settings.grad_max_val, settings.grad_max_norm)
+  lr = schedules.learning_rate_at(schedule_step, settings.lr)
   new_state, finite = guarded_update(state, step, clipped, optimizer, lr,
-                                     config.skip_nonfinite_updates)
+                                     settings.skip_nonfinite_updates)
   stats.update(grad_norm_raw=raw_norm, grad_finite=finite.astype(jnp.float32), learning_rate=lr)
   return new_state, stats
 
@@ -318,24 +294,27 @@ def make_train_step(model, config, patch_camera=None) -> Callable:
   `random_poses.pose_pool`) is an argument, and the poses and patch corners are picked inside the
   step with a key folded from the step's key; `patch_camera` (a `camera.CameraModel`) is the
   training views' camera model the patch rays share. Batch and patch rays both get the annealed
-  near/far of `near_far_fraction`.
+  near/far of `schedules.near_far_fraction`.
   """
-  optimizer = make_optimizer(config)
-  base_key = jax.random.key(config.seed + 1)
-  use_patches = config.depth_tv_mult > 0
+  settings = TrainSettings.from_config(config)
+  optimizer = make_optimizer(settings)
+  base_key = jax.random.key(settings.seed + 1)
+  use_patches = settings.depth_tv.mult > 0
   if use_patches and patch_camera is None:
     raise ValueError('Config.depth_tv_mult > 0 needs random patches: pass make_train_step a '
                      'patch_camera (views.camera_model(train_views)).')
-  anneal = lambda rays, fraction: anneal_rays(rays, fraction, config.anneal_near_far_mid)
+  anneal = lambda rays, fraction: anneal_rays(rays, fraction, settings.near_far_mid)
+  band_ids = models.point_and_view_band_ids(model)
 
   def micro_grads(params, step, key, batch, pose_pool, masks, fraction):
     """Gradients and stats of the loss on `batch` (one micro-batch) at `step`."""
     batch = batch.replace(rays=anneal(batch.rays, fraction))
     patch_rays = tv_mult = None
     if use_patches:
-      patches = _patch_rays(jax.random.fold_in(key, 1), patch_camera, pose_pool, config)
-      patch_rays, tv_mult = anneal(patches, fraction), depth_tv_weight(config, step)
-    loss_fn = make_loss_fn(model, config, key, batch, masks, patch_rays, tv_mult)
+      patches = _patch_rays(jax.random.fold_in(key, 1), patch_camera, pose_pool,
+                            settings.depth_tv)
+      patch_rays, tv_mult = anneal(patches, fraction), settings.depth_tv.weight(step)
+    loss_fn = make_loss_fn(model, key, batch, masks, settings, patch_rays, tv_mult)
     return jax.grad(loss_fn, has_aux=True)(params)
 
   def train_step(state: TrainState, batch, pose_pool=None,
@@ -345,17 +324,18 @@ def make_train_step(model, config, patch_camera=None) -> Callable:
     # the host computed from the training time (`schedules.schedule_step`).
     at = step if schedule_step is None else jnp.asarray(schedule_step, jnp.int32)
     key = jax.random.fold_in(base_key, step)
-    masks = freq_reg.frequency_masks(config, model, at)
-    fraction = near_far_fraction(config, at)
+    masks = freq_reg.frequency_masks(at, *band_ids, settings.masks)
+    fraction = schedules.near_far_fraction(at, settings.near_far_steps, settings.near_far_start)
     grad_fn = lambda index, part: micro_grads(state.params, at, jax.random.fold_in(key, index),
                                               part, pose_pool, masks, fraction)
-    grads, stats = accumulate_gradients(grad_fn, batch, config.grad_accum_steps)
-    if config.grad_accum_steps > 1:
+    grads, stats = accumulate_gradients(grad_fn, batch, settings.grad_accum_steps)
+    if settings.grad_accum_steps > 1:
       stats = _psnr_of_mean_mse(stats)
-    new_state, update_stats = apply_update(state, step, at, grads, optimizer, config)
+    new_state, update_stats = apply_update(state, step, at, grads, optimizer, settings)
     stats.update(update_stats)
     stats.update(point_mask_mean=jnp.mean(masks[0]), schedule_step=at,
-                 freq_reg_front=freq_reg.frequency_front(config, at), near_far_fraction=fraction,
+                 freq_reg_front=freq_reg.frequency_front(at, settings.masks),
+                 near_far_fraction=fraction,
                  skipped_updates=new_state.skipped_updates,
                  consecutive_skips=new_state.consecutive_skips)
     return new_state, stats

@@ -14,6 +14,7 @@ pieces, in the order a run meets them:
 """
 import contextlib
 import itertools
+import logging
 import time
 from typing import Any, NamedTuple, Optional
 
@@ -37,6 +38,8 @@ from internal.run import skip_guard
 from internal.run import stop_signals
 from internal.run import train_clock
 from internal.run import train_utils
+
+log = logging.getLogger(__name__)
 
 
 def timed_evaluations(config, start_seconds):
@@ -100,8 +103,8 @@ def lock_run_folder(stack, checkpoint_dir):
     return
   lock = stack.enter_context(run_lock.RunLock(checkpoint_dir))
   if lock.stale:
-    print(f'note: taking over {lock.path} from a run that did not release it '
-          f'({run_lock.describe(lock.stale)}; killed?).')
+    log.info(f'note: taking over {lock.path} from a run that did not release it '
+             f'({run_lock.describe(lock.stale)}; killed?).')
 
 
 def restored_state(inputs, checkpointer):
@@ -117,9 +120,9 @@ def resumed_clock(config, checkpointer, start):
   if not start:
     return None
   resumed = train_clock.record_for(config.checkpoint_dir, start)
-  print(f'Resuming from step {start} ({checkpointer.directory}).')
+  log.info(f'Resuming from step {start} ({checkpointer.directory}).')
   if resumed is None:
-    print(f'note: no train_clock.json record for step {start}; training time restarts at 0.')
+    log.info(f'note: no train_clock.json record for step {start}; training time restarts at 0.')
   return resumed
 
 
@@ -157,12 +160,13 @@ def finished(config, start, resumed):
   if config.schedule_clock == 'seconds':
     spent = (resumed or {}).get('train_seconds', 0.0)
     if spent >= config.max_train_seconds:
-      print(f'{spent:.1f} s of training already reach Config.max_train_seconds = '
-            f'{config.max_train_seconds}; nothing to train.')
+      log.info(f'{spent:.1f} s of training already reach Config.max_train_seconds = '
+               f'{config.max_train_seconds}; nothing to train.')
       return True
     return False
   if start >= config.max_steps:
-    print(f'Step {start} already reaches Config.max_steps = {config.max_steps}; nothing to train.')
+    log.info(f'Step {start} already reaches Config.max_steps = {config.max_steps}; nothing to '
+             'train.')
     return True
   return False
 
@@ -170,7 +174,7 @@ def finished(config, start, resumed):
 def open_logger(config, train_views, num_devices, start, stack):
   """Prints the banner, writes config.gin and opens the TensorBoard logger (closed by `stack`)."""
   for line in banner.run_banner(config, train_views, num_devices, start):
-    print(line)
+    log.info(line)
   logging_utils.save_gin_config(config.checkpoint_dir)
   logger = logging_utils.SummaryLogger(config.checkpoint_dir)
   closing(stack, logger.close)
@@ -261,8 +265,8 @@ def run_steps(loop, step_fn, sampler, pose_pool, mesh, stop):
       seconds = clock.step_done(loop.state, first=step == loop.start + 1)
       out_of_time = clock.expired(seconds)
       if out_of_time:
-        print(f'Stopping at step {step}: Config.max_train_seconds = {config.max_train_seconds} '
-              'reached.')
+        log.info(f'Stopping at step {step}: Config.max_train_seconds = {config.max_train_seconds} '
+                 'reached.')
       loop.after_step(step, stats, seconds,
                       last=out_of_time or (not by_time and step == config.max_steps))
       if out_of_time or stop.signum:
@@ -282,7 +286,7 @@ def finish(loop, step, stop):
                              'command to resume', stop.signum)
   skipped = int(loop.state.skipped_updates)
   if skipped:
-    print(f'warning: {skipped} updates were skipped because they were not finite.')
+    log.info(f'warning: {skipped} updates were skipped because they were not finite.')
   return loop.state
 
 

@@ -14,12 +14,12 @@ import sys
 import jax
 import numpy as np
 
-from benchmarks.common import random_batch
 from internal.config import configs
 from internal.core import models
 from internal.core import parallel
 from internal.run import checkpoints
 from internal.run import train_utils
+from tests.helpers import train_states
 
 NUM_STEPS = 4
 BINDINGS = ['Config.max_steps = 100', 'Config.lr_delay_steps = 0', 'Config.seed = 3']
@@ -29,7 +29,7 @@ def setup():
   config = configs.load_config([], BINDINGS)
   model = models.MipNerfModel(num_samples=8, mlp=models.MLP(net_depth=2, net_width=32,
                                                             net_width_condition=16))
-  batch = random_batch(64, seed=1)
+  batch = train_states.sphere_batch(seed=1, n=64)
   state = train_utils.create_train_state(model, config,
                                          jax.tree_util.tree_map(lambda x: x[:4], batch.rays))
   return config, model, batch, state

@@ -11,20 +11,20 @@ import json
 import jax
 import numpy as np
 
-from benchmarks.common import random_batch
 from internal.config import configs
 from internal.core import models
 from internal.core import parallel
 from internal.run import train_clock
 from internal.run import train_utils
 from internal.run import training
+from tests.helpers import train_states
 
 
 def main():
   config = configs.load_config([], ['Config.visualize_every = 1', 'Config.render_chunk_size = 8'])
   model = models.MipNerfModel(num_samples=4, mlp=models.MLP(net_depth=2, net_width=16,
                                                               net_width_condition=8))
-  rays = random_batch(8).rays
+  rays = train_states.sphere_batch(n=8).rays
   params = train_utils.create_train_state(model, config, rays).params
   inputs = training.Inputs(config, parallel.make_mesh(), 8, None, None, model)
   _, render_fn, _ = training.evaluation_setup(inputs, train_clock.WallClock())

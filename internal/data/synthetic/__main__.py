@@ -4,20 +4,19 @@
 `--format blender` (default), `dtu` (with `--scene table`) or `llff` (with `--scene forward`).
 Prints one line per written split (Blender), scan (DTU) or image folder (LLFF).
 """
-import argparse
 import sys
 
 from internal.data import dtu_layout
 from internal.data.synthetic import scenes
 from internal.data.synthetic import writers
+from internal.run import cli
 
 # The scene each format is made for, used when --scene is not given.
 DEFAULT_SCENES = {'blender': 'spheres', 'dtu': 'table', 'llff': 'forward'}
 
 
 def make_parser():
-  parser = argparse.ArgumentParser(prog='python -m internal.data.synthetic', description=__doc__,
-                                   formatter_class=argparse.RawDescriptionHelpFormatter)
+  parser = cli.parser('python -m internal.data.synthetic', __doc__)
   parser.add_argument('--out', required=True, help='output folder (created if missing)')
   parser.add_argument('--scene', default=None, choices=sorted(scenes.SCENES),
                       help='default: spheres (blender), table (dtu), forward (llff)')
@@ -55,6 +54,7 @@ def writer_options(args):
   return options
 
 
+@cli.main
 def main(argv=None):
   args = make_parser().parse_args(sys.argv[1:] if argv is None else argv)
   scene = scenes.get_scene(args.scene or DEFAULT_SCENES.get(args.format, 'spheres'))

@@ -26,6 +26,7 @@ import tqdm
 
 from internal.data.synthetic import scenes
 from internal.data.synthetic import writers
+from internal.experiments import run_status
 from internal.experiments.study import plan
 from internal.run import logging_utils
 from internal.run import training
@@ -41,14 +42,6 @@ COLUMNS = ('run', 'seed', 'parts', 'scene_kind', 'num_views', 'method', 'num_sam
 # Metrics a timed evaluation may lack (LPIPS off, no masks, no true depth): empty cells.
 OPTIONAL_METRICS = ('lpips', 'object_psnr', 'object_ssim', 'depth_mae', 'object_depth_median_rel',
                     'near_weight', 'floater_fraction')
-
-
-def write_json(path, data):
-  """Writes `data` through a temporary file, so a reader never sees half of it."""
-  tmp = path + '.tmp'
-  with open(tmp, 'w') as f:
-    json.dump(data, f, indent=1)
-  os.replace(tmp, path)
 
 
 def read_json(path, default):
@@ -97,7 +90,7 @@ def pilot_seconds_per_step(run, scale, folders, out, cache):
   shutil.rmtree(run_dir, ignore_errors=True)
   # The median interval after the first (which compiles) resists a stall of the machine.
   cache[key] = float(np.median([logged[step] for step in sorted(logged)[1:]]))
-  write_json(os.path.join(out, 'pilots.json'), cache)
+  run_status.write_json(os.path.join(out, 'pilots.json'), cache)
   return cache[key]
 
 
@@ -160,7 +153,7 @@ def train_run(run, scale, folders, out, pilots):
       f'Config.eval_at_train_seconds = {evals}'])
   training.train(config)
   rows = run_rows(run, scale, run_dir, max_steps)
-  write_json(done, rows)
+  run_status.write_json(done, rows)
   return rows
 
 
@@ -212,7 +205,7 @@ def study(out, tier='default', report_dir=None, only=None, scale_and_grid=None):
   began = time.time()
   previous = read_json(progress_path, {}).get('elapsed_seconds', 0.0)
   def progress(done, last, current):
-    write_json(progress_path, {
+    run_status.write_json(progress_path, {
         'runs_done': done, 'runs_total': len(todo), 'last_run': last, 'current_run': current,
         'elapsed_seconds': previous + time.time() - began,
         'invocation_seconds': time.time() - began, 'machine': machine(),
