@@ -8,8 +8,8 @@ encoding's `band_ids` (see encoding.py). Modes:
     (whatever its layout) is revealed in blocks of 3 dims, front pointer p = (D / 3) * t / T + 1
     capped at D / 3, the first floor(p) blocks visible, the next block at p - floor(p). Over
     mip-NeRF's [x, sines, cosines] layout this reveals every sine before any cosine.
-  - 'fixed': the lowest `fixed_ratio` of the encoding's dims (enc[int(D * ratio):] = 0) for the whole
-    of training (the ablation of Fig. 2 / A.1); the off dims are exactly 0, as in the release.
+  - 'fixed': the lowest `fixed_ratio` of the encoding's dims (enc[int(D * ratio):] = 0) for the
+    whole of training (the ablation of Fig. 2 / A.1); the off dims are exactly 0, as in the release.
   - 'release_torch': the released PyTorch (NeRF / DietNeRF) code's stepping, which is the same
     3-dim block rule as 'release_jax' (one function, two names). Over NeRF's 'by_band' layout
     [x, sin b0, cos b0, sin b1, ...] it reveals the bands in order (the sine triple of a band one
@@ -49,8 +49,8 @@ def regularization_end(total_steps, end_steps=None, end_ratio=None):
     return int(end_steps)
   if not 0 <= end_ratio <= 1:
     raise ValueError(f'freq_reg_end_ratio must be in [0, 1], got {end_ratio}.')
-  # int(), as the release's configs state (int(0.9 * max_steps); two of its six hand-written
-  # values are one step above that). The 1e-9 keeps float products like 100 * 0.29 at 29.
+  # int(), as the release's configs state (docs/release_differences.md, 'T_reg'). The 1e-9 keeps
+  # float products like 100 * 0.29 at 29.
   return int(total_steps * end_ratio + 1e-9)
 
 
@@ -81,9 +81,8 @@ def _release_jax_mask(step, end_step, size):
   """The released code's 3-dim block stepping over a `size`-dim vector; [size].
 
   The front pointer p = (size / 3) * t / T + 1 (capped at size / 3) is kept as the exact fraction
-  (size t + 3T) / 3T of integers: in float32 its fractional part, the partly visible block, is
-  wrong late in long schedules (T = 65918, t = 57928: 2.86e-5 instead of 3.034e-5). Only the last
-  division is rounded, so every entry is the float32 nearest the exact value.
+  (size t + 3T) / 3T of integers and only the last division is rounded, so every entry is the
+  float32 nearest the exact value (docs/release_differences.md, 'Frequency mask pointer').
   """
   end_step = max(int(end_step), 1)
   if size * end_step + 3 * end_step >= 2**31:

@@ -1,4 +1,7 @@
-"""Training losses. Each takes arrays and explicit weights and returns a scalar; none reads config."""
+"""Training losses.
+
+Each takes arrays and explicit weights and returns a scalar; none reads config.
+"""
 import jax
 import jax.numpy as jnp
 

@@ -36,7 +36,8 @@ def reduce_angle(x):
   loses ~|x| * 1e-7 of absolute accuracy. Here n is split into three 8-bit pieces and 2*pi into four
   words so every product except the smallest is exact. Measured absolute error against float64
   (tests/math_utils_test.py): <= 1e-6 for |x| <= 1e8, <= 2e-6 + 1.6e-14 |x| beyond (2.8e-5 at
-  2e9; the float32 input itself is taken as exact).
+  2e9; the float32 input itself is taken as exact). docs/release_differences.md, 'Range reduction
+  of sin / cos', compares it with the release's.
 
   Args:
     x: float32 array of any shape.

@@ -10,15 +10,16 @@ import numpy as np
 from internal.core import math_utils
 
 # Guards 0 / 0 only (mu = hw = 0, or a zero direction). It must stay far below any real value: a
-# clamp of 1e-10 here silently corrupted the moments of intervals with t1 < ~1e-5 (t_mean of
-# [0, 1e-7] was 33 % off) and the covariance of directions with |d| < 1e-5.
+# larger clamp corrupts the moments of intervals with t1 < ~1e-5 and the covariance of directions
+# with |d| < 1e-5 (docs/release_differences.md, 'Tiny frustums').
 _TINY = float(np.finfo(np.float32).tiny)
 
 
 def conical_frustum_to_gaussian(t0, t1, base_radius):
   """Moments of a conical frustum along t in [t0, t1] of a cone with radius base_radius * t.
 
-  Uses mip-NeRF's stable parameterization in the interval mid-point mu and half-width hw.
+  Uses mip-NeRF's stable parameterization in the interval mid-point mu and half-width hw, accurate
+  for tiny intervals (docs/release_differences.md, 'Tiny frustums').
 
   Args:
     t0, t1: [..., S] interval ends (t0 <= t1, both >= 0).
@@ -128,7 +129,7 @@ def stratified_t_vals(rng, near, far, num_samples, randomized, lindisp=False,
 
 
 # float32's machine epsilon, 2^-23: the release's sampler uses it both as the weight floor and as
-# the gap that keeps u below 1.
+# the gap that keeps u below 1 (docs/release_differences.md, 'Resampling u values').
 _EPS32 = float(np.finfo(np.float32).eps)
 
 

@@ -11,9 +11,9 @@ from internal.core import math_utils
 def compute_alpha_weights(density, t_vals, directions):
   """Compositing weights w_i = T_i alpha_i of intervals, from densities.
 
-  alpha_i = 1 - exp(-sigma_i delta_i) is formed with expm1 (no cancellation for thin intervals;
-  the release's 1 - exp loses 2.8 % at sigma delta = 1e-6); T_i = exp(-sum_{j<i} sigma_j delta_j),
-  a cumsum in log space that stays exact for huge densities.
+  alpha_i = 1 - exp(-sigma_i delta_i) is formed as -expm1(-sigma_i delta_i), accurate for thin
+  intervals (docs/release_differences.md, 'Alpha of thin intervals');
+  T_i = exp(-sum_{j<i} sigma_j delta_j), a cumsum in log space that stays exact for huge densities.
 
   Args:
     density: [..., S] non-negative densities.

@@ -29,10 +29,10 @@ release does the same.
 
 Resize modes (`RESIZE_MODES`), for images, masks and depths alike:
   'area'      block means of each f x f block (the correct downsampling; default).
-  'released'  what the release computes by accident (its area flag lands in the wrong argument of
-              OpenCV's resize, which then resizes bilinearly): bilinear sampling at each block's
-              centre. For even f that is the mean of the block's central 2 x 2 pixels; for odd f the
-              centre is a pixel centre, so it is that single pixel; f = 2 equals 'area'.
+  'released'  the release's resize (docs/release_differences.md, 'DTU downsampling'): bilinear
+              sampling at each block's centre. For even f that is the mean of the block's central
+              2 x 2 pixels; for odd f the centre is a pixel centre, so it is that single pixel;
+              f = 2 equals 'area'.
 
 Masks: a mask pixel is object where its value is >= `mask_threshold` on the 8-bit scale (255, the
 default, is the release's `== 255`; 128 suits anti-aliased masks; colour masks need it in every

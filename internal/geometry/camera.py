@@ -31,7 +31,8 @@ RADIUS_SCALE = 2.0 / np.sqrt(12.0)
 # The NDC near plane, as in the release: world z = -NDC_NEAR of the re-centred frame is NDC z = -1.
 NDC_NEAR = 1.0
 # Rays with |direction z| below this are treated as if it were this (sign kept): a ray parallel to
-# the z = const planes never meets them; the release yields NaN there, we stay finite (see NDC).
+# the z = const planes never meets them, and its NDC ray stays finite (docs/release_differences.md,
+# 'NDC guard').
 Z_EPS = 1e-6
 
 
@@ -133,7 +134,7 @@ def neighbour_gaps(values_at, rows, cols, axis, size, xnp=np):
   `values_at(rows, cols)` gives a vector [..., 3] per pixel; the next pixel is one row (axis 0) or
   column (axis 1) on. The last row (column) of an image with `size` of them reuses the
   second-to-last gap, between size - 3 and size - 2, as the release's `dx[:, -2:-1]` does (a
-  two-row image, which has one gap, reuses that one).
+  two-row image, which has one gap, reuses that one; docs/release_differences.md, 'Pixel radii').
   """
   index = rows if axis == 0 else cols
   base = xnp.where(index < size - 1, index, max(size - 3, 0))
@@ -263,7 +264,8 @@ def convert_to_ndc(origins, directions, focal, w, h, near=NDC_NEAR, xnp=np):
   point's NDC image and the NDC ray reaches NDC z = +1 (world z = -infinity) at t = 1, so t in
   [0, 1] covers the near plane to infinity; a world point at z maps to t = 1 + near / z.
   Directions with |z| < Z_EPS use z = +-Z_EPS, sign kept (an exact 0 counts as -Z_EPS): their rays
-  stay finite (huge) where the release yields NaN. Returns arrays of xnp's working precision.
+  stay finite (huge) (docs/release_differences.md, 'NDC guard'). Returns arrays of xnp's working
+  precision.
   """
   if near <= 0:
     raise ValueError(f'NDC needs near > 0, got {near}')

@@ -2,8 +2,9 @@
 
 The train step skips an update whose gradient, new parameters or optimizer state are not finite,
 keeps the old state and counts the skips in a row (TrainState.consecutive_skips); degenerate
-cameras or a diverging learning rate make every update skip, and a run would otherwise reach max_steps on its
-initial parameters and exit 0. The guard is read at the loop's host syncs (stats, checkpoints).
+cameras or a diverging learning rate make every update skip, and a run would otherwise reach
+max_steps on its initial parameters and exit 0. The guard is read at the loop's host syncs (stats,
+checkpoints).
 """
 import jax
 

@@ -87,8 +87,8 @@ def clip_gradients(grads, max_val, max_norm):
   min(1, max_norm / (eps + |g|)) with float32's eps (0 disables either).
 
   A NaN entry survives the value clip and makes the norm multiplier NaN, so it spreads to every
-  parameter, as in the release (the train step's guard decides what to do with that); +-inf
-  entries are caught by the value clip.
+  parameter, as in the release (the train step's guard decides what to do with that:
+  docs/release_differences.md, 'NaN handling'); +-inf entries are caught by the value clip.
 
   Args:
     grads: a pytree of gradients.

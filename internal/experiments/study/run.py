@@ -1,4 +1,4 @@
-"""Trains and scores the study's grid (internal/experiments/study/plan.py), resumably, and writes its points.
+"""Trains and scores the study's grid (internal/experiments/study/plan.py) resumably; writes points.
 
 Every run trains for the same training time (Scale.budget_seconds) with its schedules on the
 clock (Config.schedule_clock = 'seconds'): the learning rate, frequency mask and anneals follow
