@@ -38,7 +38,6 @@ import sys
 import threading
 
 import internal
-from internal.core import errors
 from internal.data import data_check
 from internal.data import dtu_layout
 from internal.experiments import reproduce_plan as plans
@@ -194,10 +193,7 @@ def reproduce(args):
 @cli.main
 def main(argv=None):
   args = load_plan(make_parser().parse_args(sys.argv[1:] if argv is None else argv))
-  try:
-    return reproduce(args)
-  except errors.FreenerfError as e:
-    cli.fail(e)
+  return reproduce(args)  # cli.main turns the library's typed errors into one line
 
 
 if __name__ == '__main__':
